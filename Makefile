@@ -1,0 +1,34 @@
+# GVHC: `make demo` and `make test` each do all set-up on a fresh machine.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.setup-done
+
+.PHONY: setup test demo bench clean
+
+setup: $(STAMP)
+
+# Idempotent: reruns only when the pins change. torch goes first and by exact name, so pip takes the
+# local CPU wheel instead of a multi-GB CUDA build pulled in by rsl-rl-lib.
+$(STAMP): requirements.lock pyproject.toml
+	bash scripts/system-deps.sh
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade "pip==26.3"
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -r requirements.lock
+	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
+	$(VENV)/bin/gvhc assets fetch --robot g1_29dof
+	touch $(STAMP)
+
+test: setup
+	$(PY) -m pytest -p no:cacheprovider tests
+
+demo: setup
+	bash scripts/demo.sh
+
+bench: setup
+	$(PY) bench/run_all.py
+
+clean:
+	rm -rf $(VENV) out

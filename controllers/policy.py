@@ -1,0 +1,128 @@
+"""RUN: an ONNX policy at its own rate (every ``decimation`` ticks), targets held or smoothed in between.
+
+The policy's joints are mapped to motor slots by name once, here; joints it does not drive are PD-held
+as its config says, and any other motor is held at the robot's default with the stand gains.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controllers.smoothing import RuckigSmoother
+from gvhc_runtime.errors import ConfigError
+from gvhc_runtime.observations import ObsContext, ObservationBuilder
+from gvhc_runtime.onnx_policy import OnnxPolicy
+from gvhc_runtime.policy_config import PolicyConfig
+from gvhc_runtime.records import JointCommand, RobotState
+from gvhc_runtime.robot_config import RobotConfig
+
+
+def decimation_for(policy_dt: float, tick_dt: float) -> int:
+    ratio = policy_dt / tick_dt
+    k = round(ratio)
+    if k < 1 or abs(ratio - k) > 1e-6:
+        raise ConfigError(f"policy_dt {policy_dt} s is not a whole multiple of the tick period {tick_dt} s")
+    return k
+
+
+def min_jerk(tau: float) -> float:
+    """Minimum-jerk blend 0 -> 1 for tau in [0, 1] (zero velocity and acceleration at both ends)."""
+    t = min(max(tau, 0.0), 1.0)
+    return t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
+
+
+def stand_pose(robot: RobotConfig, cfg: PolicyConfig) -> np.ndarray:
+    """(n,) where STAND should go before this policy engages: the robot's default pose (statically stable)
+    with the policy's own joints at the policy's default."""
+    q = robot.q_default.copy()
+    q[motor_ids(robot, cfg.joint_names, "policy joint_names")] = cfg.default_joint_pos
+    return q
+
+
+def policy_pose(robot: RobotConfig, cfg: PolicyConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, kp, kd), each (n,) in motor order: the pose and gains the policy expects at rest."""
+    q = robot.q_default.copy()
+    kp, kd = (a.copy() for a in robot.gain_arrays("stand"))
+    ids = motor_ids(robot, cfg.joint_names, "policy joint_names")
+    q[ids], kp[ids], kd[ids] = cfg.default_joint_pos, cfg.kp, cfg.kd
+    if cfg.hold:
+        hid = motor_ids(robot, cfg.hold.joint_names, "policy hold.joint_names")
+        q[hid], kp[hid], kd[hid] = cfg.hold.q, cfg.hold.kp, cfg.hold.kd
+    return q, kp, kd
+
+
+def motor_ids(robot: RobotConfig, names: list[str], where: str) -> np.ndarray:
+    return np.array([robot.index_of(n, where=where) for n in names], dtype=np.int64)
+
+
+class PolicyController:
+    """policy: a loaded OnnxPolicy; command: (3,) velocity command array, read at each policy step (the
+    caller may change it in place, e.g. from a remote); tick_dt: runtime tick period [s]."""
+
+    def __init__(self, robot: RobotConfig, policy: OnnxPolicy, tick_dt: float, command: np.ndarray | None = None,
+                 engage_s: float = 1.0) -> None:
+        cfg = policy.cfg
+        self.cfg = cfg
+        self.policy = policy
+        self._ids = motor_ids(robot, cfg.joint_names, "policy joint_names")
+        self._default = np.array(cfg.default_joint_pos, dtype=np.float64)
+        self.obs_builder = ObservationBuilder(cfg, self._ids, self._default)
+        if policy.n_obs is not None and policy.n_obs != self.obs_builder.dim:
+            raise ConfigError(
+                f"{policy.path}: ONNX input {cfg.onnx.obs_input!r} takes {policy.n_obs} values, "
+                f"config {cfg.source} observation terms make {self.obs_builder.dim}"
+            )
+        self.decimation = decimation_for(cfg.policy_dt, tick_dt)
+        self._scale = np.broadcast_to(np.asarray(cfg.action.scale, dtype=np.float64), (cfg.n_action,)).copy()
+        self._clip = cfg.action.clip
+        q, kp, kd = policy_pose(robot, cfg)
+        self._cmd = JointCommand(q, np.zeros(robot.n), np.zeros(robot.n), kp, kd)
+        # motors the policy does not drive move from where they are to their hold pose over engage_s, so
+        # engaging never makes a step change (a classic source of violent motion on the real robot)
+        self._other = np.setdiff1d(np.arange(robot.n), self._ids)
+        self._q_hold = q[self._other].copy()
+        self._q_from = self._q_hold.copy()
+        self._engage_ticks = max(1, int(round(engage_s / tick_dt)))
+        self.command = command if command is not None else np.array(cfg.command.default, dtype=np.float64)
+        self._ctx = ObsContext(self.command, np.zeros(cfg.n_action))
+        self._smoother = RuckigSmoother(cfg.n_action, tick_dt, cfg.smoothing) if cfg.smoothing.enabled else None
+        self._k = 0
+        self._steps = 0
+        self.last_obs: np.ndarray | None = None
+        self.last_action: np.ndarray | None = None
+        self.ran = False  # True on ticks where the policy ran
+
+    def reset(self, state: RobotState) -> None:
+        self.policy.reset()
+        self.obs_builder.reset()
+        self._ctx.last_action = np.zeros(self.cfg.n_action)
+        self._k = 0
+        self._steps = 0
+        self._cmd.q[self._ids] = state.q[self._ids]
+        self._q_from = state.q[self._other].copy()
+        if self._smoother:
+            self._smoother.reset(state.q[self._ids])
+
+    def step(self, state: RobotState) -> JointCommand:
+        self.ran = self._k % self.decimation == 0
+        if self._k <= self._engage_ticks:
+            b = min_jerk(self._k / self._engage_ticks)
+            self._cmd.q[self._other] = self._q_from + b * (self._q_hold - self._q_from)
+        self._k += 1
+        if self.ran:
+            self._steps += 1
+            self._ctx.command = self.command
+            self._ctx.phase_time = self._steps * self.cfg.policy_dt
+            obs = self.obs_builder.build(state, self._ctx)
+            action = self.policy.act(obs)
+            self.last_obs, self.last_action = obs, action
+            self._ctx.last_action = action
+            a = np.clip(action, -self._clip, self._clip) if self._clip is not None else action
+            target = self._default + self._scale * a
+            if self._smoother:
+                self._smoother.set_target(target)
+            else:
+                self._cmd.q[self._ids] = target
+        if self._smoother:
+            self._cmd.q[self._ids] = self._smoother.step()
+        return self._cmd.copy()

@@ -1,0 +1,322 @@
+"""The fixed-rate runtime loop: one tick = read, check, decide, check again, write, log.
+
+This is where a tick is computed (``Runtime.tick``). The loop receives its bridge, mode machine, safety
+layer and logger; it imports none of their implementations. Any exception inside a tick's decision turns
+into damping, and the reason goes into the log.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from gvhc_runtime.bridge import Bridge
+from gvhc_runtime.records import BasePose, JointCommand, Mode, RobotState
+
+
+class Verdict(Protocol):
+    level: int
+    code: str
+    message: str
+
+    def to_dict(self) -> dict: ...
+
+
+class Safety(Protocol):
+    def check_state(self, state: RobotState) -> Verdict | None: ...
+    def filter(self, state: RobotState, cmd: JointCommand) -> tuple[JointCommand, list[Verdict]]: ...
+    def damping(self, state: RobotState | None) -> JointCommand: ...
+
+
+class Machine(Protocol):
+    mode: Mode
+    transitions: list
+
+    def request(self, mode: Mode, reason: str) -> bool: ...
+    def force(self, mode: Mode, reason: str) -> None: ...
+    def step(self, state: RobotState) -> JointCommand: ...
+
+
+class Operator(Protocol):
+    def poll(self, t: float, machine: Machine) -> None: ...
+
+
+class PolicyTap(Protocol):
+    """What the loop logs of a policy: set on ticks where it ran."""
+
+    ran: bool
+    last_obs: np.ndarray | None
+    last_action: np.ndarray | None
+
+
+class TickLog(Protocol):
+    def append(self, state: RobotState, cmd: JointCommand, mode: int, *, lateness_s: float, compute_s: float,
+               overrun: bool, safety_level: int, obs: np.ndarray | None = None, action: np.ndarray | None = None,
+               base: BasePose | None = None) -> None: ...
+    def event(self, t: float, kind: str, data: dict) -> None: ...
+
+
+DAMP_LEVEL = 2
+
+
+@dataclass(slots=True)
+class LoopStats:
+    """Per-tick arrays, sized once; the summary is computed from them at the end."""
+
+    n: int
+    lateness_s: np.ndarray = field(init=False)
+    compute_s: np.ndarray = field(init=False)
+    policy_tick: np.ndarray = field(init=False)
+    mode: np.ndarray = field(init=False)
+    base_z: np.ndarray = field(init=False)
+    tilt: np.ndarray = field(init=False)
+    fwd_speed: np.ndarray = field(init=False)
+    ticks: int = 0
+    first_tick_wall: float | None = None  # time.time() at the first tick, for start-up measurements
+    overruns: int = 0
+    skipped: int = 0
+    safety_events: int = 0
+
+    def __post_init__(self) -> None:
+        self.lateness_s = np.zeros(self.n)
+        self.compute_s = np.zeros(self.n)
+        self.policy_tick = np.zeros(self.n, dtype=bool)
+        self.mode = np.zeros(self.n, dtype=np.int8)
+        self.base_z = np.full(self.n, np.nan)
+        self.tilt = np.full(self.n, np.nan)
+        self.fwd_speed = np.full(self.n, np.nan)
+
+
+def _pct_us(a: np.ndarray, q: float) -> float | None:
+    return float(np.percentile(a, q) * 1e6) if a.size else None
+
+
+def _tilt(quat_wxyz: np.ndarray) -> float:
+    w, x, y, z = quat_wxyz
+    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
+
+
+class Runtime:
+    def __init__(
+        self,
+        bridge: Bridge,
+        machine: Machine,
+        safety: Safety,
+        *,
+        tick_dt: float = 0.002,
+        operators: list[Operator] | None = None,
+        policy: PolicyTap | None = None,
+        log: TickLog | None = None,
+        fall_height_m: float = 0.4,
+        fall_tilt_rad: float = 1.0,
+        status: bool = False,
+    ) -> None:
+        self.bridge = bridge
+        self.machine = machine
+        self.safety = safety
+        self.tick_dt = tick_dt
+        self.operators = operators or []
+        self.policy = policy
+        self.log = log
+        self.fall_height_m = fall_height_m
+        self.fall_tilt_rad = fall_tilt_rad
+        self.status = status
+        self._last_state: RobotState | None = None
+        self.stats = LoopStats(0)
+
+    # -- one tick --------------------------------------------------------------------------------------
+    def tick(self, state: RobotState, t_run: float = 0.0) -> tuple[JointCommand, int]:
+        """Decide and send the command for this state; returns it and the worst safety level seen.
+
+        t_run: seconds since the run started (what operator schedules count in)."""
+        m = self.machine
+        level = 0
+        v = self.safety.check_state(state)
+        if v is not None:
+            level = max(level, int(v.level))
+            self._safety_event(state.t, v)
+            if v.level >= DAMP_LEVEL:
+                m.force(Mode.ESTOP if v.level > DAMP_LEVEL else Mode.DAMP, f"safety: {v.code}")
+        for op in self.operators:
+            op.poll(t_run, m)
+        try:
+            cmd = m.step(state)
+        except Exception as e:  # the stop path must not fail: any controller error becomes damping
+            m.force(Mode.DAMP, f"controller exception: {type(e).__name__}: {e}")
+            self._event(state.t, "safety", {"level": "DAMP", "code": "controller_exception",
+                                            "message": f"{type(e).__name__}: {e}"})
+            level = max(level, DAMP_LEVEL)
+            cmd = self.safety.damping(state)
+        cmd, verdicts = self.safety.filter(state, cmd)
+        for v in verdicts:
+            level = max(level, int(v.level))
+            self._safety_event(state.t, v)
+            if v.level >= DAMP_LEVEL:
+                m.force(Mode.DAMP, f"safety: {v.code}")
+        self.bridge.write(cmd)
+        return cmd, level
+
+    def _safety_event(self, t: float, v: Verdict) -> None:
+        self.stats.safety_events += 1
+        self._event(t, "safety", v.to_dict())
+
+    def _event(self, t: float, kind: str, data: dict) -> None:
+        if self.log is not None:
+            self.log.event(t, kind, data)
+
+    def _drain_transitions(self) -> None:
+        for tr in self.machine.transitions:
+            self._event(tr.t, "mode", {"from": tr.src.name, "to": tr.dst.name, "reason": tr.reason})
+        self.machine.transitions.clear()
+
+    # -- the fixed-rate schedule -----------------------------------------------------------------------
+    def run(self, duration_s: float) -> LoopStats:
+        n = int(round(duration_s / self.tick_dt))
+        st = self.stats = LoopStats(n)
+        clock = self.bridge.clock
+        period = self.tick_dt
+        perf = time.perf_counter
+        # Everything a tick allocates is acyclic and freed by reference counting; the cyclic collector only
+        # adds 50-150 us pauses at random ticks. It runs between ticks instead, every gc_every ticks.
+        gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        gc_every = 500
+        k = 0  # index of the next deadline; ticks that ran are counted in st.ticks
+        i = 0
+        last_status = perf()
+        t_start = clock.now()
+        self._t_start = t_start
+        try:
+            while k < n:
+                deadline = t_start + k * period
+                late = clock.wait_until(deadline)
+                t0 = perf()
+                state = self.bridge.read()
+                if state is None:
+                    state = self._last_state  # no fresh state: safety decides (watchdog)
+                    if state is None:
+                        k += 1
+                        continue
+                self._last_state = state
+                if st.first_tick_wall is None:
+                    st.first_tick_wall = time.time()
+                cmd, level = self.tick(state, t_run=deadline - t_start)
+                compute = perf() - t0
+                ran = self.policy is not None and self.machine.mode == Mode.RUN and self.policy.ran
+                gt = self.bridge.ground_truth()
+                if self.log is not None:
+                    self.log.append(state, cmd, int(self.machine.mode), lateness_s=late, compute_s=compute,
+                                    overrun=late > period, safety_level=level,
+                                    obs=self.policy.last_obs if ran else None,
+                                    action=self.policy.last_action if ran else None, base=gt)
+                if self.machine.transitions:
+                    self._drain_transitions()
+                st.lateness_s[i] = late
+                st.compute_s[i] = compute
+                st.policy_tick[i] = ran
+                st.mode[i] = int(self.machine.mode)
+                if gt is not None:
+                    st.base_z[i] = gt.pos_w[2]
+                    st.tilt[i] = _tilt(gt.quat_wxyz)
+                    st.fwd_speed[i] = gt.lin_vel_b[0]
+                else:
+                    st.tilt[i] = _tilt(state.quat_wxyz)
+                k += 1
+                i += 1
+                st.ticks = i
+                if i % gc_every == 0:
+                    gc.collect(0)
+                # a deadline already missed by a whole period is skipped, not run late in a burst
+                behind = clock.now() - (t_start + k * period)
+                if behind > period:
+                    skip = int(behind // period)
+                    st.overruns += 1
+                    st.skipped += skip
+                    k += skip
+                if self.status and perf() - last_status > 0.5:
+                    last_status = perf()
+                    self._print_status(state, st, k)
+        except BaseException as e:  # Ctrl-C, a bridge or log failure: the robot still gets damping
+            self.stop_with_damping(f"loop stopped by {type(e).__name__}: {e}")
+            raise
+        finally:
+            gc.unfreeze()
+            if gc_was_enabled:
+                gc.enable()
+            if self.machine.transitions:
+                self._drain_transitions()
+            if self.status:
+                sys.stderr.write("\n")
+        return st
+
+    def stop_with_damping(self, reason: str, ticks: int = 25) -> None:
+        """Send damping for ``ticks`` ticks on the schedule (the stop path); never raises."""
+        try:
+            self.machine.force(Mode.DAMP, reason)
+            self._event(self._last_state.t if self._last_state else 0.0, "safety",
+                        {"level": "DAMP", "code": "stop", "message": reason})
+            clock = self.bridge.clock
+            t = clock.now()
+            for i in range(ticks):
+                try:
+                    state = self.bridge.read() or self._last_state
+                except Exception:
+                    state = self._last_state
+                self.bridge.write(self.safety.damping(state))
+                clock.wait_until(t + (i + 1) * self.tick_dt)
+        except Exception as e:  # the bridge itself is gone: nothing more can be sent
+            sys.stderr.write(f"gvhc: stop path could not send damping: {type(e).__name__}: {e}\n")
+
+    def _print_status(self, state: RobotState, st: LoopStats, k: int) -> None:
+        i = max(st.ticks - 1, 0)
+        z = st.base_z[i]
+        sys.stderr.write(
+            f"\rt={state.t:7.2f}s  mode={Mode(int(st.mode[i])).name:<7} base_z={z:5.3f}m  "
+            f"v_fwd={st.fwd_speed[i]:+5.2f}m/s  overruns={st.overruns}  safety={st.safety_events}   "
+        )
+        sys.stderr.flush()
+
+    # -- summary ---------------------------------------------------------------------------------------
+    def summary(self, *, startup_s: float | None = None) -> dict:
+        st = self.stats
+        n = st.ticks
+        run = st.mode[:n] == int(Mode.RUN)
+        comp = st.compute_s[:n]
+        pol = st.policy_tick[:n]
+        z = st.base_z[:n]
+        has_gt = bool(np.isfinite(z).any())
+        fell = bool(np.nanmax(st.tilt[:n]) > self.fall_tilt_rad) if n else False
+        if has_gt:
+            fell = fell or bool(np.nanmin(z) < self.fall_height_m)
+        speed = st.fwd_speed[:n][run]
+        return {
+            "duration_s": (n + st.skipped) * self.tick_dt,
+            "ticks": int(n),
+            "tick_dt_s": self.tick_dt,
+            "overruns": int(st.overruns),
+            "skipped_ticks": int(st.skipped),
+            "fell": fell,
+            "min_base_height_m": float(np.nanmin(z)) if has_gt else None,
+            "mean_forward_speed_mps": float(np.mean(speed)) if has_gt and speed.size else None,
+            "run_time_s": float(run.sum() * self.tick_dt),
+            "final_mode": Mode(int(st.mode[n - 1])).name if n else None,
+            "safety_events": int(st.safety_events),
+            "tick_compute_us_p50": _pct_us(comp, 50),
+            "tick_compute_us_p99": _pct_us(comp, 99),
+            "policy_tick_compute_us_p50": _pct_us(comp[pol], 50),
+            "policy_tick_compute_us_p99": _pct_us(comp[pol], 99),
+            "nonpolicy_tick_compute_us_p50": _pct_us(comp[~pol], 50),
+            "nonpolicy_tick_compute_us_p99": _pct_us(comp[~pol], 99),
+            "lateness_us_p50": _pct_us(st.lateness_s[:n], 50),
+            "lateness_us_p99": _pct_us(st.lateness_s[:n], 99),
+            "lateness_us_max": _pct_us(st.lateness_s[:n], 100),
+            "startup_s": startup_s,
+        }

@@ -1,0 +1,134 @@
+"""Observation terms and the builder that lays them out as a policy expects.
+
+One definition of each term, used by deployment and by the training environment alike. Layout follows
+Isaac Lab: each term is computed, clipped, scaled, then kept in its own history (oldest first); the
+terms' histories are concatenated in config order.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gvhc_runtime.errors import ConfigError
+from gvhc_runtime.policy_config import ObsTerm, PolicyConfig
+from gvhc_runtime.records import RobotState
+
+
+def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:
+    """Unit gravity direction (world -z) expressed in the body frame, for body orientation quat_wxyz (4,)."""
+    w, x, y, z = quat_wxyz
+    return np.array([2.0 * (w * y - x * z), -2.0 * (w * x + y * z), -(w * w - x * x - y * y + z * z)])
+
+
+def gait_phase(t: float, period: float) -> np.ndarray:
+    """(sin, cos) of the phase angle 2 pi (t mod period) / period."""
+    a = 2.0 * np.pi * ((t % period) / period)
+    return np.array([np.sin(a), np.cos(a)])
+
+
+@dataclass(slots=True)
+class ObsContext:
+    """Inputs to the observation that are not robot state.
+
+    command: (3,) velocity command (vx [m/s], vy [m/s], wz [rad/s]); last_action: (n_action,) previous raw
+    action; phase_time: seconds since the policy engaged, counted in policy steps (first step: policy_dt).
+    """
+
+    command: np.ndarray
+    last_action: np.ndarray
+    phase_time: float = 0.0
+
+
+@dataclass(slots=True)
+class _Term:
+    cfg: ObsTerm
+    dim: int
+    scale: np.ndarray  # (dim,)
+    buf: np.ndarray  # (dim,) float64 scratch the term is computed into
+    history: np.ndarray  # (history, dim), oldest first
+    filled: bool = False
+
+
+class ObservationBuilder:
+    """Builds the flat float32 observation for one policy.
+
+    motor_ids: (n_policy,) motor slot of each policy joint; default_q: (n_policy,) the policy's default pose.
+    Called at the policy rate on the hot path, so terms write into preallocated buffers.
+    """
+
+    def __init__(self, cfg: PolicyConfig, motor_ids: np.ndarray, default_q: np.ndarray) -> None:
+        self._ids = np.asarray(motor_ids, dtype=np.int64)
+        self._default = np.asarray(default_q, dtype=np.float64)
+        n_p, n_a = len(self._ids), cfg.n_action
+        dims = {"base_ang_vel": 3, "projected_gravity": 3, "velocity_command": 3, "joint_pos_rel": n_p,
+                "joint_vel": n_p, "last_action": n_a, "gait_phase": 2}
+        self._terms: list[_Term] = []
+        for t in cfg.observations:
+            dim = dims[t.name]
+            if isinstance(t.scale, list) and len(t.scale) != dim:
+                raise ConfigError(f"{cfg.source}: observation {t.name}: scale has {len(t.scale)} values, "
+                                  f"the term has {dim}")
+            scale = np.broadcast_to(np.asarray(t.scale, dtype=np.float64), (dim,)).copy()
+            self._terms.append(_Term(t, dim, scale, np.zeros(dim), np.zeros((t.history, dim))))
+        self.dim = sum(t.dim * t.cfg.history for t in self._terms)
+        self._out = np.zeros(self.dim, dtype=np.float32)
+
+    @property
+    def layout(self) -> list[tuple[str, int, int]]:
+        """(term name, dim, history) in order."""
+        return [(t.cfg.name, t.dim, t.cfg.history) for t in self._terms]
+
+    def reset(self) -> None:
+        for t in self._terms:
+            t.history[:] = 0.0
+            t.filled = False
+
+    def _compute(self, t: _Term, state: RobotState, ctx: ObsContext) -> None:
+        name, v = t.cfg.name, t.buf
+        if name == "base_ang_vel":
+            v[:] = state.gyro
+        elif name == "projected_gravity":
+            w, x, y, z = state.quat_wxyz.tolist()
+            v[0], v[1], v[2] = 2.0 * (w * y - x * z), -2.0 * (w * x + y * z), -(w * w - x * x - y * y + z * z)
+        elif name == "velocity_command":
+            v[:] = ctx.command
+        elif name == "joint_pos_rel":
+            np.take(state.q, self._ids, out=v)
+            v -= self._default
+        elif name == "joint_vel":
+            np.take(state.dq, self._ids, out=v)
+        elif name == "last_action":
+            v[:] = ctx.last_action
+        else:  # gait_phase
+            period = t.cfg.period or 1.0
+            a = 2.0 * math.pi * ((ctx.phase_time % period) / period)
+            v[0], v[1] = math.sin(a), math.cos(a)
+
+    def build(self, state: RobotState, ctx: ObsContext) -> np.ndarray:
+        """The (dim,) float32 observation; the returned array is reused by the next call."""
+        i = 0
+        out = self._out
+        for t in self._terms:
+            self._compute(t, state, ctx)
+            v = t.buf
+            if t.cfg.clip is not None:
+                np.clip(v, -t.cfg.clip, t.cfg.clip, out=v)
+            v *= t.scale
+            h = t.history
+            if h.shape[0] == 1:
+                out[i : i + t.dim] = v
+                i += t.dim
+                continue
+            if not t.filled:
+                h[:] = v  # a fresh history starts full of the first value (Isaac Lab's circular buffer)
+                t.filled = True
+            else:
+                h[:-1] = h[1:]
+                h[-1] = v
+            n = h.size
+            out[i : i + n] = h.ravel()
+            i += n
+        return out

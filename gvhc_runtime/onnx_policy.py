@@ -1,0 +1,118 @@
+"""An ONNX policy in onnxruntime, one thread, with its recurrent state carried between calls.
+
+Tensor names and sizes are checked against the policy config at load, so a mismatch is one clear
+error instead of a shape failure deep inside onnxruntime on the first tick.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from gvhc_runtime.errors import PolicyError
+from gvhc_runtime.policy_config import PolicyConfig, policy_config_from_metadata
+
+
+def _session(path: Path) -> ort.InferenceSession:
+    if not path.is_file():
+        raise PolicyError(f"{path}: policy file not found")
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.log_severity_level = 3
+    try:
+        return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime raises its own Fail/InvalidGraph types
+        raise PolicyError(f"{path}: onnxruntime cannot load it: {str(e).splitlines()[0][:300]}") from None
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    return dict(_session(Path(path)).get_modelmeta().custom_metadata_map)
+
+
+def _static_shape(shape: list) -> tuple[int | None, ...]:
+    return tuple(d if isinstance(d, int) else None for d in shape)
+
+
+class OnnxPolicy:
+    """``act(obs)`` -> raw action; obs (n_obs,) float32, action (n_action,) float64."""
+
+    def __init__(self, path: str | Path, cfg: PolicyConfig | None = None, *, n_obs: int | None = None) -> None:
+        self.path = Path(path)
+        self._sess = _session(self.path)
+        if cfg is None:
+            cfg = policy_config_from_metadata(self.path, dict(self._sess.get_modelmeta().custom_metadata_map))
+        self.cfg = cfg
+        inputs = {i.name: _static_shape(i.shape) for i in self._sess.get_inputs()}
+        outputs = {o.name: _static_shape(o.shape) for o in self._sess.get_outputs()}
+        io = cfg.onnx
+        want_in = [io.obs_input] + [r.input for r in io.recurrent]
+        want_out = [io.action_output] + [r.output for r in io.recurrent]
+        where = f"{self.path} (config {cfg.source})"
+        for name in want_in:
+            if name not in inputs:
+                raise PolicyError(f"{where}: config names input {name!r}; the ONNX inputs are {sorted(inputs)}")
+        for name in want_out:
+            if name not in outputs:
+                raise PolicyError(f"{where}: config names output {name!r}; the ONNX outputs are {sorted(outputs)}")
+        extra = set(inputs) - set(want_in)
+        if extra:
+            raise PolicyError(f"{where}: ONNX inputs {sorted(extra)} are not described in the config (onnx.recurrent?)")
+        obs_dim = inputs[io.obs_input][-1]
+        if n_obs is not None and obs_dim is not None and obs_dim != n_obs:
+            raise PolicyError(
+                f"{where}: ONNX input {io.obs_input!r} takes {obs_dim} values, the config's observation terms "
+                f"make {n_obs}"
+            )
+        act_dim = outputs[io.action_output][-1]
+        if act_dim is not None and act_dim != cfg.n_action:
+            raise PolicyError(
+                f"{where}: ONNX output {io.action_output!r} has {act_dim} values, the config drives "
+                f"{cfg.n_action} joints"
+            )
+        for r in io.recurrent:
+            got = inputs[r.input]
+            if any(g is not None and g != w for g, w in zip(got, r.shape)) or len(got) != len(r.shape):
+                raise PolicyError(f"{where}: recurrent input {r.input!r} has shape {list(got)}, config says {r.shape}")
+        self.n_obs: int | None = obs_dim  # None when the ONNX input has a dynamic width
+        width = obs_dim or n_obs
+        if width is None:
+            raise PolicyError(f"{where}: input {io.obs_input!r} has a dynamic width; pass the observation size")
+        # Preallocated buffers bound once (IOBinding): a call then allocates nothing and costs ~9 us instead
+        # of ~15 us for session.run with a feed dict on this machine.
+        self._obs = np.zeros((1, width), dtype=np.float32)
+        self._action = np.zeros((1, cfg.n_action), dtype=np.float32)
+        self._state_in = [np.zeros(r.shape, dtype=np.float32) for r in io.recurrent]
+        self._state_out = [np.zeros(r.shape, dtype=np.float32) for r in io.recurrent]
+        self._binding = self._sess.io_binding()
+        b = self._binding
+        b.bind_cpu_input(io.obs_input, self._obs)
+        self._bind_output(io.action_output, self._action)
+        for r, a_in, a_out in zip(io.recurrent, self._state_in, self._state_out):
+            b.bind_cpu_input(r.input, a_in)
+            self._bind_output(r.output, a_out)
+        self._recurrent_names = [r.input for r in io.recurrent]
+
+    def _bind_output(self, name: str, arr: np.ndarray) -> None:
+        self._binding.bind_output(name, "cpu", 0, np.float32, list(arr.shape), arr.ctypes.data)
+
+    def reset(self) -> None:
+        """Zero the recurrent state (at every policy engage)."""
+        for a in self._state_in:
+            a[:] = 0.0
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """obs: (n_obs,) -> raw action (n_action,) float64 (a new array)."""
+        self._obs[0, :] = obs
+        self._sess.run_with_iobinding(self._binding)
+        for a_in, a_out in zip(self._state_in, self._state_out):
+            a_in[...] = a_out
+        return self._action[0].astype(np.float64)
+
+    @property
+    def recurrent_state(self) -> dict[str, np.ndarray]:
+        """The state the next call will receive, by input name (copies)."""
+        return {name: a.copy() for name, a in zip(self._recurrent_names, self._state_in)}

@@ -1,0 +1,169 @@
+"""Typed policy configuration: everything the runtime needs to run an ONNX policy it did not train.
+
+Read from a YAML file, or from the ONNX file's own metadata (key ``gvhc_policy_config``, JSON of the
+same document). The policy names its joints; they are mapped to motor slots by name, once, at load.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from gvhc_runtime.errors import ConfigError
+from gvhc_runtime.robot_config import format_validation_error, load_yaml
+
+METADATA_KEY = "gvhc_policy_config"
+
+ObsTermName = Literal[
+    "base_ang_vel",  # IMU gyro, body frame [rad/s] (3)
+    "projected_gravity",  # gravity unit vector in the pelvis frame (3)
+    "velocity_command",  # (vx, vy, wz) command [m/s, m/s, rad/s] (3)
+    "joint_pos_rel",  # q - default for the policy's joints [rad] (n_policy)
+    "joint_vel",  # dq for the policy's joints [rad/s] (n_policy)
+    "last_action",  # previous raw policy output (n_action)
+    "gait_phase",  # (sin, cos) of 2 pi (t mod period) / period (2)
+]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ObsTerm(_Strict):
+    """One observation term. Processing order (Isaac Lab's): compute, clip, scale, then history."""
+
+    name: ObsTermName
+    scale: float | list[float] = 1.0
+    clip: Annotated[float, Field(gt=0)] | None = None
+    history: Annotated[int, Field(ge=1)] = 1
+    period: Annotated[float, Field(gt=0)] | None = None  # gait_phase only [s]
+
+    @model_validator(mode="after")
+    def _period(self) -> ObsTerm:
+        if self.name == "gait_phase" and self.period is None:
+            raise ValueError("gait_phase needs a period [s]")
+        if self.name != "gait_phase" and self.period is not None:
+            raise ValueError(f"{self.name}: period applies to gait_phase only")
+        return self
+
+
+class ActionConfig(_Strict):
+    """target q = default + scale * clip(action)."""
+
+    scale: float | list[float] = 1.0
+    clip: Annotated[float, Field(gt=0)] | None = None
+
+
+class RecurrentTensor(_Strict):
+    """A state tensor the policy returns and expects back on the next call (zeros at start)."""
+
+    input: str
+    output: str
+    shape: list[Annotated[int, Field(ge=1)]]
+
+
+class OnnxIO(_Strict):
+    obs_input: str = "obs"
+    action_output: str = "actions"
+    recurrent: list[RecurrentTensor] = []
+
+
+class HoldConfig(_Strict):
+    """Motors the policy does not drive: PD-held at q with kp, kd (one entry per joint name)."""
+
+    joint_names: list[str]
+    q: list[float]
+    kp: list[float]
+    kd: list[float]
+
+    @model_validator(mode="after")
+    def _lengths(self) -> HoldConfig:
+        n = len(self.joint_names)
+        for key in ("q", "kp", "kd"):
+            if len(getattr(self, key)) != n:
+                raise ValueError(f"{key}: expected {n} values (one per hold joint), got {len(getattr(self, key))}")
+        return self
+
+
+class CommandConfig(_Strict):
+    """Velocity command limits (vx, vy, wz); stick input is scaled by these."""
+
+    max: list[float] = [1.0, 0.5, 1.0]
+    default: list[float] = [0.0, 0.0, 0.0]
+
+
+class SmoothingConfig(_Strict):
+    """Ruckig jerk-limited smoothing of the policy's position targets between policy updates."""
+
+    enabled: bool = False
+    max_velocity: Annotated[float, Field(gt=0)] = 30.0  # [rad/s]
+    max_acceleration: Annotated[float, Field(gt=0)] = 3000.0  # [rad/s^2]
+    max_jerk: Annotated[float, Field(gt=0)] = 1.0e6  # [rad/s^3]
+
+
+class PolicyConfig(_Strict):
+    name: str
+    joint_names: list[str]  # the policy's action/observation joint order, mapped to motors by name
+    default_joint_pos: list[float]
+    kp: list[float]
+    kd: list[float]
+    policy_dt: Annotated[float, Field(gt=0)] = 0.02  # [s]; must be a multiple of the runtime tick
+    observations: list[ObsTerm]
+    action: ActionConfig = ActionConfig()
+    onnx: OnnxIO = OnnxIO()
+    hold: HoldConfig | None = None
+    command: CommandConfig = CommandConfig()
+    smoothing: SmoothingConfig = SmoothingConfig()
+    source: str | None = Field(default=None, exclude=True)
+
+    @model_validator(mode="after")
+    def _lengths(self) -> PolicyConfig:
+        n = len(self.joint_names)
+        for key in ("default_joint_pos", "kp", "kd"):
+            if len(getattr(self, key)) != n:
+                raise ValueError(f"{key}: expected {n} values (one per joint in joint_names), got {len(getattr(self, key))}")
+        if isinstance(self.action.scale, list) and len(self.action.scale) != n:
+            raise ValueError(f"action.scale: expected 1 or {n} values, got {len(self.action.scale)}")
+        if len(set(self.joint_names)) != n:
+            raise ValueError("joint_names: duplicate names")
+        if self.hold and set(self.hold.joint_names) & set(self.joint_names):
+            raise ValueError("hold.joint_names: a joint cannot be both driven and held")
+        if len(self.command.max) != 3 or len(self.command.default) != 3:
+            raise ValueError("command.max and command.default: expected 3 values (vx, vy, wz)")
+        return self
+
+    @property
+    def n_action(self) -> int:
+        return len(self.joint_names)
+
+    def to_json(self) -> str:
+        return json.dumps(self.model_dump(mode="json"), separators=(",", ":"))
+
+
+def _validate(data: dict, where: str) -> PolicyConfig:
+    try:
+        cfg = PolicyConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(where, e)) from None
+    return cfg.model_copy(update={"source": where})
+
+
+def load_policy_config(path: str | Path) -> PolicyConfig:
+    p = Path(path)
+    return _validate(load_yaml(p), str(p))
+
+
+def policy_config_from_metadata(onnx_path: str | Path, metadata: dict[str, str]) -> PolicyConfig:
+    if METADATA_KEY not in metadata:
+        raise ConfigError(
+            f"{onnx_path}: no policy config given and the ONNX metadata has no {METADATA_KEY!r} entry; "
+            f"pass --policy-config C.yaml"
+        )
+    try:
+        data = json.loads(metadata[METADATA_KEY])
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{onnx_path}: metadata {METADATA_KEY!r} is not valid JSON: {e}") from None
+    return _validate(data, f"{onnx_path}[metadata {METADATA_KEY}]")

@@ -1,0 +1,126 @@
+"""Typed, numpy-backed records exchanged between bridge, controllers, safety and the log.
+
+All joint arrays are in SDK motor order (G1: 29 slots), SI units, angles in radians.
+Quaternions are ``wxyz``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+REMOTE_BYTES = 40
+
+
+class Mode(IntEnum):
+    """Operating modes of the runtime. Safety can force DAMP from any mode; only a reset leaves ESTOP."""
+
+    PASSIVE = 0  # zero torque
+    DAMP = 1  # kp 0, kd > 0
+    STAND = 2  # move to the default pose, then hold
+    RUN = 3  # the policy (or another task controller) is in charge
+    ESTOP = 4  # latched damping
+
+
+def _zeros(n: int) -> np.ndarray:
+    return np.zeros(n, dtype=np.float64)
+
+
+@dataclass(slots=True)
+class RobotState:
+    """What the robot (or a simulator) reports once per tick.
+
+    q, dq, tau_est: (n,) joint position [rad], velocity [rad/s], estimated torque [N m], motor order.
+    quat_wxyz: (4,) pelvis IMU orientation, world <- body, ``wxyz``.
+    gyro: (3,) IMU angular velocity in the body frame [rad/s]; acc: (3,) specific force, body frame [m/s^2].
+    remote: the 40 wireless-remote bytes of the G1 LowState (zeros when absent).
+    motor_temp: (n,) winding temperature [deg C]; motor_fault: (n,) fault bits (0 = healthy).
+    t: seconds on the bridge's clock (sim or wall); tick: the bridge's own counter.
+    """
+
+    t: float
+    tick: int
+    q: np.ndarray
+    dq: np.ndarray
+    tau_est: np.ndarray
+    quat_wxyz: np.ndarray
+    gyro: np.ndarray
+    acc: np.ndarray
+    remote: bytes = bytes(REMOTE_BYTES)
+    motor_temp: np.ndarray | None = None
+    motor_fault: np.ndarray | None = None
+
+    @classmethod
+    def zeros(cls, n: int) -> RobotState:
+        return cls(
+            t=0.0,
+            tick=0,
+            q=_zeros(n),
+            dq=_zeros(n),
+            tau_est=_zeros(n),
+            quat_wxyz=np.array([1.0, 0.0, 0.0, 0.0]),
+            gyro=_zeros(3),
+            acc=np.array([0.0, 0.0, 9.81]),
+        )
+
+    @property
+    def n(self) -> int:
+        return int(self.q.shape[0])
+
+
+@dataclass(slots=True)
+class JointCommand:
+    """Per-motor command: the motor driver computes kp (q - q_meas) + kd (dq - dq_meas) + tau.
+
+    All (n,) in motor order: q [rad], dq [rad/s], tau feed-forward [N m], kp [N m/rad], kd [N m s/rad].
+    """
+
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+
+    @classmethod
+    def zero_torque(cls, n: int) -> JointCommand:
+        """PASSIVE: every gain and torque zero, the motors are limp."""
+        return cls(_zeros(n), _zeros(n), _zeros(n), _zeros(n), _zeros(n))
+
+    @classmethod
+    def damping(cls, q_now: np.ndarray, kd: np.ndarray) -> JointCommand:
+        """DAMP: no stiffness, only viscous damping towards zero velocity."""
+        n = q_now.shape[0]
+        # q is irrelevant at kp 0 but must be finite: 0 * NaN is NaN in a motor driver too
+        q = np.nan_to_num(q_now, nan=0.0, posinf=0.0, neginf=0.0)
+        return cls(q, _zeros(n), _zeros(n), _zeros(n), np.asarray(kd, dtype=np.float64).copy())
+
+    def copy(self) -> JointCommand:
+        return JointCommand(self.q.copy(), self.dq.copy(), self.tau.copy(), self.kp.copy(), self.kd.copy())
+
+    def is_finite(self) -> bool:
+        return bool(
+            np.isfinite(self.q).all()
+            and np.isfinite(self.dq).all()
+            and np.isfinite(self.tau).all()
+            and np.isfinite(self.kp).all()
+            and np.isfinite(self.kd).all()
+        )
+
+    @property
+    def n(self) -> int:
+        return int(self.q.shape[0])
+
+
+@dataclass(slots=True)
+class BasePose:
+    """Ground-truth base pose and velocity from a simulator, for evaluation only (never for controllers).
+
+    pos_w: (3,) pelvis position in the world [m]; quat_wxyz: (4,) world <- pelvis;
+    lin_vel_b: (3,) pelvis linear velocity in the pelvis frame [m/s].
+    """
+
+    pos_w: np.ndarray = field(default_factory=lambda: _zeros(3))
+    quat_wxyz: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    lin_vel_b: np.ndarray = field(default_factory=lambda: _zeros(3))

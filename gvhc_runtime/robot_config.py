@@ -1,0 +1,222 @@
+"""Typed robot configuration loaded from ``configs/robots/<name>.yaml``.
+
+The YAML is the single place that says, for one robot variant, which joints exist in which motor slot,
+their limits, motor constants, default pose and named gain sets. Validation errors name the file, the
+key and what was expected.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from gvhc_runtime.errors import ConfigError
+
+CONFIG_ROOT = Path(__file__).resolve().parents[1] / "configs"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class MjcfSource(_Strict):
+    """Where the robot's MJCF comes from: a file inside a pinned PyPI wheel, extracted into a cache."""
+
+    package: str
+    version: str
+    wheel_sha256: str
+    member_dir: str  # folder inside the wheel holding the MJCF and its meshes
+    mjcf: str  # MJCF file name inside member_dir
+    license: str
+    origin: str
+
+
+class JointSpec(_Strict):
+    """One motor slot. Limits in rad, rad/s, N m; armature in kg m^2 (reflected rotor inertia)."""
+
+    name: str
+    motor: str
+    lower: float
+    upper: float
+    velocity_limit: Annotated[float, Field(gt=0)]
+    effort_limit: Annotated[float, Field(gt=0)]
+    armature: Annotated[float, Field(ge=0)]
+    default: float
+
+    @model_validator(mode="after")
+    def _check_range(self) -> JointSpec:
+        if not self.lower < self.upper:
+            raise ValueError(f"joint {self.name}: lower {self.lower} must be < upper {self.upper}")
+        if not self.lower <= self.default <= self.upper:
+            raise ValueError(f"joint {self.name}: default {self.default} outside [{self.lower}, {self.upper}]")
+        return self
+
+
+class GainSet(_Strict):
+    """Per-motor PD gains, one entry per joint in motor order."""
+
+    kp: list[float]
+    kd: list[float]
+
+
+class FallConfig(_Strict):
+    max_tilt_rad: Annotated[float, Field(gt=0)] = 1.0  # pelvis z-axis angle from vertical
+
+
+class StandConfig(_Strict):
+    """The jerk-limited move to the default pose: limits per joint [rad/s, rad/s^2, rad/s^3]."""
+
+    min_duration_s: Annotated[float, Field(ge=0)] = 2.0
+    max_velocity: Annotated[float, Field(gt=0)] = 1.0
+    max_acceleration: Annotated[float, Field(gt=0)] = 2.0
+    max_jerk: Annotated[float, Field(gt=0)] = 10.0
+
+
+class RobotConfig(_Strict):
+    name: str
+    mode_machine: int  # G1 robot type id echoed in LowCmd
+    mjcf: MjcfSource
+    base_body: str
+    imu_site: str
+    foot_bodies: list[str]
+    joints: list[JointSpec]
+    locked_joints: list[str] = []  # kept in their motor slot, removed from the simulated model (q fixed at 0)
+    gains: dict[str, GainSet]
+    damping_kd: list[float]
+    fall: FallConfig = FallConfig()
+    stand: StandConfig = StandConfig()
+    source: Path | None = Field(default=None, exclude=True)
+
+    @model_validator(mode="after")
+    def _check_lengths(self) -> RobotConfig:
+        n = len(self.joints)
+        names = [j.name for j in self.joints]
+        if len(set(names)) != n:
+            dup = sorted({x for x in names if names.count(x) > 1})
+            raise ValueError(f"joints: duplicate names {dup}")
+        for gname, g in self.gains.items():
+            for key in ("kp", "kd"):
+                vals = getattr(g, key)
+                if len(vals) != n:
+                    raise ValueError(f"gains.{gname}.{key}: expected {n} values (one per joint), got {len(vals)}")
+        if len(self.damping_kd) != n:
+            raise ValueError(f"damping_kd: expected {n} values (one per joint), got {len(self.damping_kd)}")
+        unknown = [j for j in self.locked_joints if j not in names]
+        if unknown:
+            raise ValueError(f"locked_joints: unknown joint names {unknown}; valid: the names under joints")
+        if "stand" not in self.gains:
+            raise ValueError("gains: a 'stand' gain set is required")
+        return self
+
+    # Arrays in motor order, built once.
+    @property
+    def n(self) -> int:
+        return len(self.joints)
+
+    @cached_property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(j.name for j in self.joints)
+
+    def _arr(self, attr: str) -> np.ndarray:
+        a = np.array([getattr(j, attr) for j in self.joints], dtype=np.float64)
+        a.flags.writeable = False
+        return a
+
+    @cached_property
+    def q_lower(self) -> np.ndarray:
+        return self._arr("lower")
+
+    @cached_property
+    def q_upper(self) -> np.ndarray:
+        return self._arr("upper")
+
+    @cached_property
+    def velocity_limit(self) -> np.ndarray:
+        return self._arr("velocity_limit")
+
+    @cached_property
+    def effort_limit(self) -> np.ndarray:
+        return self._arr("effort_limit")
+
+    @cached_property
+    def armature(self) -> np.ndarray:
+        return self._arr("armature")
+
+    @cached_property
+    def q_default(self) -> np.ndarray:
+        return self._arr("default")
+
+    @cached_property
+    def locked_mask(self) -> np.ndarray:
+        m = np.array([j.name in self.locked_joints for j in self.joints])
+        m.flags.writeable = False
+        return m
+
+    def gain_arrays(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        if name not in self.gains:
+            raise ConfigError(f"robot {self.name}: no gain set {name!r}; valid: {sorted(self.gains)}")
+        g = self.gains[name]
+        return np.array(g.kp, dtype=np.float64), np.array(g.kd, dtype=np.float64)
+
+    def index_of(self, joint_name: str, *, where: str = "") -> int:
+        try:
+            return self.joint_names.index(joint_name)
+        except ValueError:
+            ctx = f" ({where})" if where else ""
+            raise ConfigError(
+                f"unknown joint name {joint_name!r}{ctx}; robot {self.name} has: {', '.join(self.joint_names)}"
+            ) from None
+
+
+def format_validation_error(path: Path | str, err: ValidationError) -> str:
+    """One line per problem: ``file: key.path: message``."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "<root>"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        lines.append(f"{path}: {loc}: {msg}")
+    return "; ".join(lines)
+
+
+def load_yaml(path: Path) -> dict:
+    if not path.is_file():
+        raise ConfigError(f"{path}: file not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def resolve_robot_path(name_or_path: str | Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml"):
+        return p
+    cand = CONFIG_ROOT / "robots" / f"{name_or_path}.yaml"
+    if not cand.is_file():
+        known = sorted(x.stem for x in (CONFIG_ROOT / "robots").glob("*.yaml"))
+        raise ConfigError(f"unknown robot {name_or_path!r}; known: {', '.join(known)} (or pass a .yaml path)")
+    return cand
+
+
+def load_robot_config(name_or_path: str | Path) -> RobotConfig:
+    """Load and validate a robot config by name (``g1_29dof``) or path."""
+    path = resolve_robot_path(name_or_path)
+    data = load_yaml(path)
+    try:
+        cfg = RobotConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(path, e)) from None
+    return cfg.model_copy(update={"source": path})
+
+
+RobotVariant = Literal["g1_29dof", "g1_23dof"]

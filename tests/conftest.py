@@ -1,0 +1,40 @@
+"""Shared fixtures. Tests may read ../shared (the product must not)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+THIRD_PARTY = SHARED / "third_party" / "unitree_rl_gym"
+POLICY_YAML = ROOT / "configs" / "policies" / "unitree_rl_gym_g1.yaml"
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+@pytest.fixture(scope="session")
+def torchscript_path() -> Path:
+    p = THIRD_PARTY / "g1_motion.pt"
+    if not p.is_file():
+        pytest.fail(f"{p} is missing: tests need ../shared beside the checkout")
+    return p
+
+
+@pytest.fixture(scope="session")
+def g1_onnx(tmp_path_factory: pytest.TempPathFactory, torchscript_path: Path) -> Path:
+    """The unitree_rl_gym policy converted by the project's own importer."""
+    from gvhc_runtime.policy_config import load_policy_config
+    from offline.torchscript_import import import_torchscript
+
+    out = tmp_path_factory.mktemp("policy") / "unitree_rl_gym_g1.onnx"
+    return import_torchscript(torchscript_path, out, load_policy_config(POLICY_YAML))
+
+
+@pytest.fixture(scope="session")
+def g1_cfg():
+    from gvhc_runtime.robot_config import load_robot_config
+
+    return load_robot_config("g1_29dof")
