@@ -28,15 +28,20 @@ N_MOTOR, N_OBS, N_ACTION = 29, 47, 12
 POOL = 64  # distinct random ticks, cycled: generating data must not be part of the timing
 
 
-def _pool(rng: np.random.Generator) -> list[tuple[RobotState, JointCommand, np.ndarray, np.ndarray, BasePose]]:
+Tick = tuple[RobotState, JointCommand, np.ndarray, np.ndarray, BasePose]
+
+
+def _pool(rng: np.random.Generator) -> list[Tick]:
     def r(n: int) -> np.ndarray:
         return rng.standard_normal(n)
 
     out = []
     for _ in range(POOL):
-        st = RobotState(t=0.0, tick=0, q=r(N_MOTOR), dq=r(N_MOTOR), tau_est=r(N_MOTOR), quat_wxyz=r(4), gyro=r(3),
-                        acc=r(3), remote=rng.bytes(40), motor_temp=rng.uniform(20, 60, N_MOTOR),
-                        motor_fault=np.zeros(N_MOTOR, np.int64))  # fmt: skip
+        st = RobotState(
+            t=0.0, tick=0, q=r(N_MOTOR), dq=r(N_MOTOR), tau_est=r(N_MOTOR), quat_wxyz=r(4), gyro=r(3),
+            acc=r(3), remote=rng.bytes(40), motor_temp=rng.uniform(20, 60, N_MOTOR),
+            motor_fault=np.zeros(N_MOTOR, np.int64),
+        )  # fmt: skip
         cmd = JointCommand(r(N_MOTOR), r(N_MOTOR), r(N_MOTOR), r(N_MOTOR), r(N_MOTOR))
         out.append((st, cmd, r(N_OBS), r(N_ACTION), BasePose(r(3), r(4), r(3))))
     return out
@@ -94,9 +99,10 @@ def baseline(ticks: int, rate_hz: float) -> tuple[float, float]:
     for k in range(ticks):
         st, cmd, obs, action, base = pool[k % POOL]
         a = time.perf_counter_ns()
-        np.concatenate((st.q, st.dq, st.tau_est, st.quat_wxyz, st.gyro, st.acc, st.motor_temp, st.motor_fault, cmd.q,
-                        cmd.dq, cmd.tau, cmd.kp, cmd.kd, obs, action, base.pos_w, base.quat_wxyz, base.lin_vel_b),
-                       out=out)  # fmt: skip
+        parts = (st.q, st.dq, st.tau_est, st.quat_wxyz, st.gyro, st.acc, st.motor_temp, st.motor_fault,
+                 cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd, obs, action, base.pos_w, base.quat_wxyz,
+                 base.lin_vel_b)  # fmt: skip
+        np.concatenate(parts, out=out)
         lat[k] = time.perf_counter_ns() - a
         time.sleep(max(0.0, start + (k + 1) / rate_hz - time.perf_counter()))
     return float(np.percentile(lat, 50)) / 1e3, float(np.percentile(lat, 99)) / 1e3
@@ -107,7 +113,7 @@ def main() -> None:
     p.add_argument("--ticks", type=int, default=20000)
     p.add_argument("--rate-hz", type=float, default=500.0, help="pace of the paced run")
     p.add_argument("--paced-ticks", type=int, default=0, help="ticks of the paced run (default: 5 s worth)")
-    p.add_argument("--out", type=Path, default=None, help="directory for the .mcap files (default: a temp dir)")
+    p.add_argument("--out", type=Path, default=None, help="directory for the .mcap files (default: temp)")
     a = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         out = a.out or Path(tmp)
@@ -116,8 +122,8 @@ def main() -> None:
         paced = run(out / "paced.mcap", paced_ticks, a.rate_hz)
     base50, base99 = baseline(paced_ticks, a.rate_hz)
     print(f"burst, {a.ticks} ticks as fast as possible (lockstep simulation):")
-    print(f"  append    p50 {burst['p50_us']:.1f} us  p99 {burst['p99_us']:.1f} us  max {burst['max_us']:.0f} us"
-          "  (p99/max include waits for the child once the ring is full)")  # fmt: skip
+    print(f"  append    p50 {burst['p50_us']:.1f} us  p99 {burst['p99_us']:.1f} us  "
+          f"max {burst['max_us']:.0f} us  (p99/max include waits for the child once the ring is full)")
     print(f"  append    first 3000 ticks (ring not yet full): p50 {burst['early_p50_us']:.1f} us  "
           f"p99 {burst['early_p99_us']:.1f} us")  # fmt: skip
     print(f"  loop {burst['loop_s']:.2f} s, until close() returned {burst['total_s']:.2f} s, writer start "
@@ -125,7 +131,8 @@ def main() -> None:
     print(f"  child     {burst['msgs_per_s']:.0f} messages/s = {burst['ticks_per_s']:.0f} ticks/s "
           f"({burst['messages']} messages, {burst['mb']:.1f} MB zstd)")  # fmt: skip
     print(f"paced, {paced_ticks} ticks at {a.rate_hz:.0f} Hz (robot):")
-    print(f"  append    p50 {paced['p50_us']:.1f} us  p99 {paced['p99_us']:.1f} us  max {paced['max_us']:.0f} us")
+    print(f"  append    p50 {paced['p50_us']:.1f} us  p99 {paced['p99_us']:.1f} us  "
+          f"max {paced['max_us']:.0f} us")
     print(f"  baseline  one bare np.concatenate of the same arrays, same pacing: p50 {base50:.1f} us  "
           f"p99 {base99:.1f} us")  # fmt: skip
     print(f"  close() returned {paced['total_s'] - paced['loop_s']:.3f} s after the last tick")

@@ -98,7 +98,10 @@ def format_log_info(path: str | Path) -> str:
     lines = [f"file:      {path} ({size / 1e6:.2f} MB)"]
     if info.truncated:
         why = f"; stopped at damage: {info.damage}" if info.damage else ""
-        lines.append(f"status:    TRUNCATED (no footer: the writer was killed; read up to its last complete chunk{why})")
+        lines.append(
+            "status:    TRUNCATED (no footer: the writer was killed; "
+            f"read up to its last complete chunk{why})"
+        )
     else:
         lines.append("status:    complete")
     layout = meta.get("gvhc_log")
@@ -110,7 +113,8 @@ def format_log_info(path: str | Path) -> str:
     if first_ns is None:
         lines.append("duration:  no messages")
     else:
-        lines.append(f"duration:  {(last_ns - first_ns) / 1e9:.3f} s (log time {first_ns / 1e9:.3f} .. {last_ns / 1e9:.3f} s)")
+        span = f"log time {first_ns / 1e9:.3f} .. {last_ns / 1e9:.3f} s"
+        lines.append(f"duration:  {(last_ns - first_ns) / 1e9:.3f} s ({span})")
     n_ticks = counts.get("/state", 0)
     if first_state is not None and last_state is not None:
         t0, t1 = json.loads(first_state)["tick"], json.loads(last_state)["tick"]

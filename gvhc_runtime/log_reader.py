@@ -141,7 +141,9 @@ class RecordStream:
             size = os.fstat(f.fileno()).st_size
             head = f.read(len(MCAP_MAGIC))
             if head != MCAP_MAGIC[: len(head)]:
-                raise LogFormatError(f"{self.path} is not an MCAP file (it does not start with the MCAP magic)")
+                raise LogFormatError(
+                    f"{self.path} is not an MCAP file (it does not start with the MCAP magic)"
+                )
             if len(head) < len(MCAP_MAGIC):  # empty or cut inside the magic: a writer killed at once
                 self.truncated = True
                 return
@@ -235,7 +237,9 @@ def read_log(path: str | Path) -> LogData:
             meta[rec.name] = rec.metadata
     dims = _layout_dims(meta)
     try:
-        channels = {name: _columns(name, _json_list(blobs.get(topic, [])), dims) for topic, name in TOPICS.items()}
+        channels = {
+            name: _columns(name, _json_list(blobs.get(topic, [])), dims) for topic, name in TOPICS.items()
+        }
         events = _json_list(blobs.get("/events", []))
         summaries = _json_list(blobs.get("/summary", []))
     except (ValueError, TypeError) as e:

@@ -40,17 +40,23 @@ be non-decreasing; every per-tick message also carries ``tick`` for joining chan
     metadata       one record per user entry, {"json": text}; "summary" {"json": text};
                    "gvhc_log" {format, version, n_motor, n_obs, n_action, remote_encoding}
 
-Floats are Python's repr (shortest exact round trip); NaN and infinities are written as Python's
-json writes them (``NaN``, ``Infinity``), which is not strict JSON.
+Floats are Python's repr (the shortest text that reads back to the same float64, so the round trip
+is exact). The files are strict JSON, for Foxglove: a NaN or infinite value is written as the string
+``"NaN"``, ``"Infinity"`` or ``"-Infinity"`` (``log_reader`` turns them back into floats; in event
+data and summaries they stay strings).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import enum
 import fcntl
 import json
+import math
 import mmap
 import os
+import re
 import signal
 import struct
 import subprocess
@@ -132,7 +138,9 @@ def _ring_bytes(layout: Layout, chunk_ticks: int, ring_chunks: int) -> tuple[int
     return rows_at, rows_at + ring_chunks * chunk_ticks * layout.width * 8
 
 
-def _map_ring(mm: mmap.mmap, layout: Layout, chunk_ticks: int, ring_chunks: int) -> tuple[np.ndarray, np.ndarray]:
+def _map_ring(
+    mm: mmap.mmap, layout: Layout, chunk_ticks: int, ring_chunks: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Views of the ring: counts (ring_chunks,) int64 and rows (ring_chunks, chunk_ticks, width) float64."""
     rows_at, _ = _ring_bytes(layout, chunk_ticks, ring_chunks)
     counts = np.frombuffer(mm, dtype=np.int64, count=ring_chunks)
@@ -141,7 +149,7 @@ def _map_ring(mm: mmap.mmap, layout: Layout, chunk_ticks: int, ring_chunks: int)
 
 
 def _json_default(obj: Any) -> Any:
-    """Let events and summaries carry numpy values, paths and bytes."""
+    """Let events and summaries carry numpy values, paths, bytes, enums and dataclasses."""
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, np.generic):
@@ -150,12 +158,32 @@ def _json_default(obj: Any) -> Any:
         return list(obj)
     if isinstance(obj, Path):
         return str(obj)
+    if isinstance(obj, enum.Enum):  # IntEnum is already an int; other enums by name
+        return obj.name
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return dataclasses.asdict(obj)
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
+def _strict(obj: Any) -> Any:
+    """obj with every non-finite float replaced by its name as a string ("NaN", "Infinity", "-Infinity")."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else json.dumps(obj)
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    if obj is None or isinstance(obj, (str, int)):
+        return obj
+    return _strict(_json_default(obj))  # numpy, enums, dataclasses...: convert, then look inside
+
+
 def to_json(obj: Any) -> str:
-    """JSON text as the log writes it: compact, exact floats, NaN/Infinity allowed."""
-    return json.dumps(obj, default=_json_default, separators=(",", ":"))
+    """Compact, strict JSON text with exact floats; non-finite floats become strings (see module doc)."""
+    try:
+        return json.dumps(obj, default=_json_default, separators=(",", ":"), allow_nan=False)
+    except ValueError:  # a NaN or infinity somewhere: the slow, rare path
+        return json.dumps(_strict(obj), default=_json_default, separators=(",", ":"), allow_nan=False)
 
 
 class McapLogWriter:
@@ -212,10 +240,19 @@ class McapLogWriter:
             args = [
                 sys.executable, "-m", "gvhc_runtime.log_writer",
                 "--out-fd", str(out_fd), "--ring-fd", str(ring_fd), "--ack-fd", str(ack_w),
-                "--n-motor", str(layout.n_motor), "--n-obs", str(layout.n_obs), "--n-action", str(layout.n_action),
+                "--n-motor", str(layout.n_motor), "--n-obs", str(layout.n_obs),
+                "--n-action", str(layout.n_action),
                 "--chunk-ticks", str(chunk_ticks), "--ring-chunks", str(self._ring_chunks),
             ]  # fmt: skip
-            self._proc = subprocess.Popen(args, stdin=subprocess.PIPE, pass_fds=(out_fd, ring_fd, ack_w), env=env)
+            # stdout: the child never prints, and must not hold the caller's stdout pipe open; stderr
+            # is inherited so a failing writer is visible.
+            self._proc = subprocess.Popen(
+                args,
+                stdin=subprocess.PIPE,
+                stdout=subprocess.DEVNULL,
+                pass_fds=(out_fd, ring_fd, ack_w),
+                env=env,
+            )
         except BaseException:
             os.close(ack_r)
             raise
@@ -276,7 +313,9 @@ class McapLogWriter:
         if obs is None and action is None:
             obs, action = self._nan_obs, self._nan_action
         elif obs is None or action is None:
-            raise LogFormatError(f"log {self.path}: obs and action must be given together (tick {state.tick})")
+            raise LogFormatError(
+                f"log {self.path}: obs and action must be given together (tick {state.tick})"
+            )
         else:
             flags = F_POLICY
         if base is None:
@@ -303,8 +342,8 @@ class McapLogWriter:
             np.concatenate(
                 (
                     (state.t, state.tick, mode, lateness_s, compute_s, overrun, safety_level, flags),
-                    state.q, state.dq, state.tau_est, state.quat_wxyz, state.gyro, state.acc, self._remote_pad,
-                    temp, fault, cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd, obs, action,
+                    state.q, state.dq, state.tau_est, state.quat_wxyz, state.gyro, state.acc,
+                    self._remote_pad, temp, fault, cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd, obs, action,
                     base.pos_w, base.quat_wxyz, base.lin_vel_b,
                 ),
                 out=self._rowv[idx],
@@ -341,9 +380,9 @@ class McapLogWriter:
         n = (lay.n_motor,)
         checks: list[tuple[str, Any, tuple[int, ...]]] = [
             ("state.q", state.q, n), ("state.dq", state.dq, n), ("state.tau_est", state.tau_est, n),
-            ("state.quat_wxyz", state.quat_wxyz, (4,)), ("state.gyro", state.gyro, (3,)), ("state.acc", state.acc, (3,)),
-            ("cmd.q", cmd.q, n), ("cmd.dq", cmd.dq, n), ("cmd.tau", cmd.tau, n), ("cmd.kp", cmd.kp, n),
-            ("cmd.kd", cmd.kd, n),
+            ("state.quat_wxyz", state.quat_wxyz, (4,)), ("state.gyro", state.gyro, (3,)),
+            ("state.acc", state.acc, (3,)), ("cmd.q", cmd.q, n), ("cmd.dq", cmd.dq, n),
+            ("cmd.tau", cmd.tau, n), ("cmd.kp", cmd.kp, n), ("cmd.kd", cmd.kd, n),
         ]  # fmt: skip
         if flags & F_TEMP:
             checks.append(("state.motor_temp", state.motor_temp, n))
@@ -356,12 +395,16 @@ class McapLogWriter:
                        ("base.lin_vel_b", base.lin_vel_b, (3,))]  # fmt: skip
         for name, value, shape in checks:
             got = np.shape(value)
+            where = f"log {self.path}: {name}"
             if got != shape:
-                raise LogFormatError(f"log {self.path}: {name} has shape {got}, expected {shape} (tick {state.tick})")
-            if not np.can_cast(np.asarray(value).dtype, np.float64, casting="same_kind"):
-                raise LogFormatError(f"log {self.path}: {name} has dtype {np.asarray(value).dtype}, expected numbers")
+                raise LogFormatError(f"{where} has shape {got}, expected {shape} (tick {state.tick})")
+            dtype = np.asarray(value).dtype
+            if not np.can_cast(dtype, np.float64, casting="same_kind"):
+                raise LogFormatError(f"{where} has dtype {dtype}, expected numbers (tick {state.tick})")
         if len(state.remote) != REMOTE_BYTES:
-            raise LogFormatError(f"log {self.path}: state.remote must be {REMOTE_BYTES} bytes, got {len(state.remote)}")
+            raise LogFormatError(
+                f"log {self.path}: state.remote must be {REMOTE_BYTES} bytes, got {len(state.remote)}"
+            )
         self._validated |= flags | _CHECKED
 
     # ------------------------------------------------------------------ talking to the child
@@ -464,12 +507,15 @@ class McapLogWriter:
                 self._proc.kill()
                 rc = self._proc.wait()
                 error = error or LogFormatError(
-                    f"log {self.path}: the log writer did not finish within {_CHILD_EXIT_TIMEOUT_S:.0f} s; killed"
+                    f"log {self.path}: the log writer did not finish within "
+                    f"{_CHILD_EXIT_TIMEOUT_S:.0f} s; killed"
                 )
             os.close(self._ack_fd)
             self._release_ring()
         if rc != 0 and error is None:
-            error = LogFormatError(f"log {self.path}: the log writer process exited with status {rc}; see its stderr")
+            error = LogFormatError(
+                f"log {self.path}: the log writer process exited with status {rc}; see its stderr"
+            )
         if error is not None:
             raise error
 
@@ -508,6 +554,7 @@ def _anonymous_fd() -> int:
 # ====================================================================== child process
 
 _MAX_NS = (1 << 64) - 1
+_NON_FINITE = re.compile(r"-?Infinity|NaN")  # as Python's json writes them; no GVHC string contains them
 _MODE_NAMES = {m.value: m.name for m in Mode}
 
 
@@ -544,15 +591,23 @@ def channel_schemas(layout: Layout) -> dict[str, tuple[str, bytes]]:
         "/policy": ("gvhc.Policy", _schema({
             **head, "obs": _vec(layout.n_obs), "action": _vec(layout.n_action)}, "Policy input and output")),
         "/timing": ("gvhc.Timing", _schema({
-            **head, "lateness_s": _num(), "compute_s": _num(), "overrun": {"type": "boolean"}}, "Loop timing")),
+            **head, "lateness_s": _num(), "compute_s": _num(), "overrun": {"type": "boolean"}},
+            "Loop timing")),
         "/mode": ("gvhc.Mode", _schema({
-            **head, "mode": _int(), "mode_name": {"type": "string"}, "safety_level": _int()}, "Runtime mode")),
+            **head, "mode": _int(), "mode_name": {"type": "string"}, "safety_level": _int()},
+            "Runtime mode")),
         "/ground_truth": ("gvhc.GroundTruth", _schema({
             **head, "pos_w": _vec(3), "quat_wxyz": _vec(4), "lin_vel_b": _vec(3)}, "Simulator pelvis pose")),
-        "/events": ("gvhc.Event", _schema({"t": _num(), "kind": {"type": "string"}, "data": {"type": "object"}},
-                                          "Rare runtime event")),
+        "/events": ("gvhc.Event", _schema({
+            "t": _num(), "kind": {"type": "string"}, "data": {"type": "object"}}, "Rare runtime event")),
         "/summary": ("gvhc.Summary", _schema({}, "Run summary")),
     }  # fmt: skip
+
+
+def _columns_of(layout: Layout, *names: str) -> np.ndarray:
+    """Column indices (int array) of the named fields of a row."""
+    cols = layout.cols
+    return np.concatenate([np.arange(layout.width)[cols[n]] for n in names])
 
 
 class _McapSink:
@@ -563,8 +618,18 @@ class _McapSink:
 
         self._out = out
         self._layout = layout
-        self._cols = layout.cols
+        self._cols = c = layout.cols
         self._schemas = channel_schemas(layout)
+        # Float columns written on every tick, and per optional input (flag bit) the ones it adds.
+        self._always = _columns_of(
+            layout, "t", "lateness_s", "compute_s", "q", "dq", "tau_est", "quat_wxyz", "gyro", "acc",
+            "cmd_q", "cmd_dq", "cmd_tau", "cmd_kp", "cmd_kd",
+        )  # fmt: skip
+        self._optional = [
+            (F_TEMP, _columns_of(layout, "motor_temp")),
+            (F_POLICY, _columns_of(layout, "obs", "action")),
+            (F_BASE, _columns_of(layout, "base_pos_w", "base_quat_wxyz", "base_lin_vel_b")),
+        ]
         # chunk_size is only a backstop: maybe_flush closes chunks sooner, by time.
         self._w = Writer(out, chunk_size=2 * MCAP_CHUNK_BYTES, compression=CompressionType.ZSTD)
         self._w.start(profile="", library=f"{FORMAT_NAME}/{FORMAT_VERSION}; {LIBRARY_IDENTIFIER}")
@@ -608,8 +673,12 @@ class _McapSink:
         self._last_ns = ns
         return ns
 
-    def _put(self, cid: int, ns: int, msg: dict[str, Any], seq: int) -> None:
-        data = self._enc(msg).encode()
+    def _put(self, cid: int, ns: int, msg: dict[str, Any], seq: int, fix: bool = False) -> None:
+        """Add one message; ``fix``: the message may hold NaN/Infinity, quote them (strict JSON)."""
+        text = self._enc(msg)
+        if fix:
+            text = _NON_FINITE.sub(r'"\g<0>"', text)
+        data = text.encode()
         if not self._pending:
             self._chunk_first_ns = ns
         self._w.add_message(channel_id=cid, log_time=ns, data=data, publish_time=ns, sequence=seq)
@@ -622,41 +691,56 @@ class _McapSink:
         c = self._cols
         ro = c["remote"].start * 8
         remote = rows.view(np.uint8)[:, ro : ro + REMOTE_BYTES].tolist()
-        flags_col = rows[:, c["flags"].start].astype(np.int64)
+        flags_col = np.nan_to_num(rows[:, c["flags"].start]).astype(np.int64)
         any_flags = int(np.bitwise_or.reduce(flags_col)) if len(flags_col) else 0
         faults: list[list[int]] | None = None
         if any_flags & F_FAULT:
             faults = np.nan_to_num(rows[:, c["motor_fault"]], nan=0.0).astype(np.int64).tolist()
-        sq, sdq, stau, squat, sgyro, sacc = c["q"], c["dq"], c["tau_est"], c["quat_wxyz"], c["gyro"], c["acc"]
-        stemp, cq, cdq, ctau, ckp, ckd = c["motor_temp"], c["cmd_q"], c["cmd_dq"], c["cmd_tau"], c["cmd_kp"], c["cmd_kd"]
-        sobs, sact, bpos, bquat, bvel = c["obs"], c["action"], c["base_pos_w"], c["base_quat_wxyz"], c["base_lin_vel_b"]
-        ch_state, ch_cmd, ch_timing, ch_mode = (self._cid(x) for x in ("/state", "/command", "/timing", "/mode"))
+        # Rows whose logged floats are all finite take the fast path; the others get NaN/Infinity quoted.
+        finite = np.isfinite(rows)
+        ok = finite[:, self._always].all(axis=1)
+        for flag, cols in self._optional:
+            ok &= finite[:, cols].all(axis=1) | ((flags_col & flag) == 0)
+        fix_rows = (~ok).tolist()
+        # Slices and channel ids as locals: this loop is the child's whole workload.
+        sq, sdq, stau, squat, sgyro, sacc = (c[k] for k in ("q", "dq", "tau_est", "quat_wxyz", "gyro", "acc"))
+        stemp = c["motor_temp"]
+        cq, cdq, ctau, ckp, ckd = (c[k] for k in ("cmd_q", "cmd_dq", "cmd_tau", "cmd_kp", "cmd_kd"))
+        sobs, sact = c["obs"], c["action"]
+        bpos, bquat, bvel = (c[k] for k in ("base_pos_w", "base_quat_wxyz", "base_lin_vel_b"))
+        ch_state, ch_cmd, ch_timing, ch_mode = map(self._cid, ("/state", "/command", "/timing", "/mode"))
         put, mode_names = self._put, _MODE_NAMES
+        # Integer columns converted in one go (and a NaN from a caller's bug cannot kill the writer).
+        int_cols = rows[:, [c["tick"].start, c["mode"].start, c["safety_level"].start]]
+        ints = np.nan_to_num(int_cols, nan=-1.0, posinf=-1.0, neginf=-1.0).astype(np.int64).tolist()
+        flags_list = flags_col.tolist()
         for i, r in enumerate(rows.tolist()):
             t = r[0]
-            tick = int(r[1])
-            flags = int(r[7])
+            tick, mode, safety_level = ints[i]
+            flags = flags_list[i]
             ns = self._ns(t)
             seq = tick & 0xFFFFFFFF
+            fix = fix_rows[i]
             st = {"t": t, "tick": tick, "q": r[sq], "dq": r[sdq], "tau_est": r[stau], "quat_wxyz": r[squat],
                   "gyro": r[sgyro], "acc": r[sacc], "remote": remote[i]}  # fmt: skip
             if flags & F_TEMP:
                 st["motor_temp"] = r[stemp]
             if flags & F_FAULT and faults is not None:
                 st["motor_fault"] = faults[i]
-            put(ch_state, ns, st, seq)
+            put(ch_state, ns, st, seq, fix)
             put(ch_cmd, ns, {"t": t, "tick": tick, "q": r[cq], "dq": r[cdq], "tau": r[ctau], "kp": r[ckp],
-                             "kd": r[ckd]}, seq)  # fmt: skip
+                             "kd": r[ckd]}, seq, fix)  # fmt: skip
             if flags & F_POLICY:
-                put(self._cid("/policy"), ns, {"t": t, "tick": tick, "obs": r[sobs], "action": r[sact]}, seq)
+                policy = {"t": t, "tick": tick, "obs": r[sobs], "action": r[sact]}
+                put(self._cid("/policy"), ns, policy, seq, fix)
             put(ch_timing, ns, {"t": t, "tick": tick, "lateness_s": r[3], "compute_s": r[4],
-                                "overrun": bool(r[5])}, seq)  # fmt: skip
-            mode = int(r[2])
-            put(ch_mode, ns, {"t": t, "tick": tick, "mode": mode, "mode_name": mode_names.get(mode, str(mode)),
-                              "safety_level": int(r[6])}, seq)  # fmt: skip
+                                "overrun": bool(r[5])}, seq, fix)  # fmt: skip
+            mode_name = mode_names.get(mode, str(mode))
+            put(ch_mode, ns, {"t": t, "tick": tick, "mode": mode, "mode_name": mode_name,
+                              "safety_level": safety_level}, seq, fix)  # fmt: skip
             if flags & F_BASE:
-                put(self._cid("/ground_truth"), ns, {"t": t, "tick": tick, "pos_w": r[bpos], "quat_wxyz": r[bquat],
-                                                      "lin_vel_b": r[bvel]}, seq)  # fmt: skip
+                truth = {"t": t, "tick": tick, "pos_w": r[bpos], "quat_wxyz": r[bquat], "lin_vel_b": r[bvel]}
+                put(self._cid("/ground_truth"), ns, truth, seq, fix)
 
     def write_event(self, event: dict[str, Any]) -> None:
         self._event_seq += 1
@@ -750,30 +834,38 @@ def _child_main(argv: list[str]) -> int:
     summary: Any = None
     closed = False
     on_idle = lambda: sink.maybe_flush(idle=True)  # noqa: E731
-    while (frame := frames.next(MCAP_CHUNK_S, on_idle)) is not None:
-        kind, payload = frame
-        if kind == b"C":
-            slot, n_rows = _SLOT.unpack(payload)
-            rows = ring[slot, :n_rows].copy()
-            counts[slot] = 0  # before the ack: the parent reuses the slot from row 0
-            if ack_ok:
-                try:
-                    os.write(a.ack_fd, b"\x01")
-                except BrokenPipeError:
-                    ack_ok = False  # the parent is gone; keep draining what it sent
-            next_slot = (slot + 1) % a.ring_chunks
-            sink.write_rows(rows)
-        elif kind == b"E":
-            sink.write_event(json.loads(payload))
-        elif kind == b"S":
-            summary = json.loads(payload)
-            closed = True
-        sink.maybe_flush()
-    if not closed:
-        # The parent died: the slot it was filling holds counts[slot] complete rows.
-        n_rows = int(counts[next_slot])
-        if 0 < n_rows <= a.chunk_ticks:
-            sink.write_rows(ring[next_slot, :n_rows].copy())
+    try:
+        while (frame := frames.next(MCAP_CHUNK_S, on_idle)) is not None:
+            kind, payload = frame
+            if kind == b"C":
+                slot, n_rows = _SLOT.unpack(payload)
+                rows = ring[slot, :n_rows].copy()
+                counts[slot] = 0  # before the ack: the parent reuses the slot from row 0
+                if ack_ok:
+                    try:
+                        os.write(a.ack_fd, b"\x01")
+                    except BrokenPipeError:
+                        ack_ok = False  # the parent is gone; keep draining what it sent
+                next_slot = (slot + 1) % a.ring_chunks
+                sink.write_rows(rows)
+            elif kind == b"E":
+                sink.write_event(json.loads(payload))
+            elif kind == b"S":
+                summary = json.loads(payload)
+                closed = True
+            sink.maybe_flush()
+        if not closed:
+            # The parent died: the slot it was filling holds counts[slot] complete rows.
+            n_rows = int(counts[next_slot])
+            if 0 < n_rows <= a.chunk_ticks:
+                sink.write_rows(ring[next_slot, :n_rows].copy())
+    except BaseException:
+        # A bug or a full disk: still try to leave a complete file of what was written so far.
+        try:
+            sink.finish(summary)
+        except Exception:  # noqa: BLE001 - the original error is the one to report
+            pass
+        raise
     sink.finish(summary)
     out.close()
     return 0

@@ -29,9 +29,11 @@ class Verdict(Protocol):
 
 
 class Safety(Protocol):
-    def check_state(self, state: RobotState) -> Verdict | None: ...
-    def filter(self, state: RobotState, cmd: JointCommand) -> tuple[JointCommand, list[Verdict]]: ...
+    def check_timing(self, fresh: bool, late: bool) -> Verdict | None: ...
+    def check_state(self, state: RobotState) -> list[Verdict]: ...
+    def filter(self, state: RobotState, cmd: JointCommand, mode: Mode) -> tuple[JointCommand, list[Verdict]]: ...
     def damping(self, state: RobotState | None) -> JointCommand: ...
+    def reset_estop(self) -> None: ...
 
 
 class Machine(Protocol):
@@ -40,6 +42,7 @@ class Machine(Protocol):
 
     def request(self, mode: Mode, reason: str) -> bool: ...
     def force(self, mode: Mode, reason: str) -> None: ...
+    def reset_estop(self, reason: str = ...) -> bool: ...
     def step(self, state: RobotState) -> JointCommand: ...
 
 
@@ -63,6 +66,52 @@ class TickLog(Protocol):
 
 
 DAMP_LEVEL = 2
+ESTOP_LEVEL = 3
+
+
+class VerdictTracker:
+    """Turns per-tick verdicts into events: one at the onset of each reason, one when it clears (with how
+    many ticks it lasted and its worst numbers), so a clamp held for 1000 ticks is two log lines, not 1000."""
+
+    def __init__(self, emit) -> None:
+        self._emit = emit
+        self._active: dict[str, list] = {}  # code -> [ticks, first verdict dict]
+        self.onsets = 0
+        self.ticks_by_code: dict[str, int] = {}
+
+    def update(self, t: float, verdicts: list[Verdict]) -> None:
+        seen = set()
+        for v in verdicts:
+            code = v.code
+            if code in seen:
+                continue
+            seen.add(code)
+            self.ticks_by_code[code] = self.ticks_by_code.get(code, 0) + 1
+            entry = self._active.get(code)
+            if entry is None:
+                d = v.to_dict()
+                self._active[code] = [1, d]
+                self.onsets += 1
+                self._emit(t, "safety", d)
+            else:
+                entry[0] += 1
+        if len(seen) != len(self._active):
+            for code in [c for c in self._active if c not in seen]:
+                ticks, first = self._active.pop(code)
+                self._emit(t, "safety_cleared", {"code": code, "ticks": ticks, "level": first["level"]})
+
+
+class _ExceptionVerdict:
+    """The verdict for a controller exception (the loop cannot import safety's types)."""
+
+    level = DAMP_LEVEL
+    code = "controller_exception"
+
+    def __init__(self, message: str) -> None:
+        self.message = message
+
+    def to_dict(self) -> dict:
+        return {"level": "DAMP", "code": self.code, "message": self.message, "joints": [], "values": {}}
 
 
 @dataclass(slots=True)
@@ -81,7 +130,6 @@ class LoopStats:
     first_tick_wall: float | None = None  # time.time() at the first tick, for start-up measurements
     overruns: int = 0
     skipped: int = 0
-    safety_events: int = 0
 
     def __post_init__(self) -> None:
         self.lateness_s = np.zeros(self.n)
@@ -128,43 +176,44 @@ class Runtime:
         self.fall_tilt_rad = fall_tilt_rad
         self.status = status
         self._last_state: RobotState | None = None
+        self._last_cmd: JointCommand | None = None
         self.stats = LoopStats(0)
+        self._tracker = VerdictTracker(self._event)
 
     # -- one tick --------------------------------------------------------------------------------------
-    def tick(self, state: RobotState, t_run: float = 0.0) -> tuple[JointCommand, int]:
+    def tick(self, state: RobotState, t_run: float = 0.0, verdicts: list[Verdict] | None = None
+             ) -> tuple[JointCommand, int]:
         """Decide and send the command for this state; returns it and the worst safety level seen.
 
-        t_run: seconds since the run started (what operator schedules count in)."""
+        t_run: seconds since the run started (what operator schedules count in); verdicts: ones the
+        caller already has for this tick (the watchdog's)."""
         m = self.machine
-        level = 0
-        v = self.safety.check_state(state)
-        if v is not None:
-            level = max(level, int(v.level))
-            self._safety_event(state.t, v)
+        found = list(verdicts or [])
+        found += self.safety.check_state(state)
+        for v in found:
             if v.level >= DAMP_LEVEL:
-                m.force(Mode.ESTOP if v.level > DAMP_LEVEL else Mode.DAMP, f"safety: {v.code}")
+                m.force(Mode.ESTOP if v.level >= ESTOP_LEVEL else Mode.DAMP, f"safety: {v.code}")
         for op in self.operators:
             op.poll(t_run, m)
         try:
             cmd = m.step(state)
         except Exception as e:  # the stop path must not fail: any controller error becomes damping
             m.force(Mode.DAMP, f"controller exception: {type(e).__name__}: {e}")
-            self._event(state.t, "safety", {"level": "DAMP", "code": "controller_exception",
-                                            "message": f"{type(e).__name__}: {e}"})
-            level = max(level, DAMP_LEVEL)
+            found.append(_ExceptionVerdict(f"{type(e).__name__}: {e}"))
             cmd = self.safety.damping(state)
-        cmd, verdicts = self.safety.filter(state, cmd)
-        for v in verdicts:
-            level = max(level, int(v.level))
-            self._safety_event(state.t, v)
+        cmd, changed = self.safety.filter(state, cmd, m.mode)
+        for v in changed:
             if v.level >= DAMP_LEVEL:
                 m.force(Mode.DAMP, f"safety: {v.code}")
+        found += changed
         self.bridge.write(cmd)
-        return cmd, level
+        self._tracker.update(state.t, found)
+        return cmd, max((int(v.level) for v in found), default=0)
 
-    def _safety_event(self, t: float, v: Verdict) -> None:
-        self.stats.safety_events += 1
-        self._event(t, "safety", v.to_dict())
+    def reset_estop(self) -> bool:
+        """Operator reset: clears the latch in safety and the mode machine; lands in DAMP."""
+        self.safety.reset_estop()
+        return self.machine.reset_estop("operator reset")
 
     def _event(self, t: float, kind: str, data: dict) -> None:
         if self.log is not None:
@@ -200,15 +249,23 @@ class Runtime:
                 late = clock.wait_until(deadline)
                 t0 = perf()
                 state = self.bridge.read()
-                if state is None:
-                    state = self._last_state  # no fresh state: safety decides (watchdog)
-                    if state is None:
+                fresh = state is not None
+                stale = self.safety.check_timing(fresh, late > period)
+                if not fresh:
+                    state = self._last_state
+                    if state is None:  # nothing heard yet: nothing to act on
                         k += 1
                         continue
-                self._last_state = state
                 if st.first_tick_wall is None:
                     st.first_tick_wall = time.time()
-                cmd, level = self.tick(state, t_run=deadline - t_start)
+                if fresh or stale is not None:
+                    self._last_state = state
+                    cmd, level = self.tick(state, deadline - t_start, [stale] if stale is not None else None)
+                    self._last_cmd = cmd
+                else:  # a late sample: repeat the last command rather than act on old data
+                    cmd = self._last_cmd if self._last_cmd is not None else self.safety.damping(state)
+                    self.bridge.write(cmd)
+                    level = 0
                 compute = perf() - t0
                 ran = self.policy is not None and self.machine.mode == Mode.RUN and self.policy.ran
                 gt = self.bridge.ground_truth()
@@ -262,7 +319,7 @@ class Runtime:
         try:
             self.machine.force(Mode.DAMP, reason)
             self._event(self._last_state.t if self._last_state else 0.0, "safety",
-                        {"level": "DAMP", "code": "stop", "message": reason})
+                        {"level": "DAMP", "code": "stop", "message": reason, "joints": [], "values": {}})
             clock = self.bridge.clock
             t = clock.now()
             for i in range(ticks):
@@ -280,7 +337,7 @@ class Runtime:
         z = st.base_z[i]
         sys.stderr.write(
             f"\rt={state.t:7.2f}s  mode={Mode(int(st.mode[i])).name:<7} base_z={z:5.3f}m  "
-            f"v_fwd={st.fwd_speed[i]:+5.2f}m/s  overruns={st.overruns}  safety={st.safety_events}   "
+            f"v_fwd={st.fwd_speed[i]:+5.2f}m/s  overruns={st.overruns}  safety={self._tracker.onsets}   "
         )
         sys.stderr.flush()
 
@@ -308,7 +365,8 @@ class Runtime:
             "mean_forward_speed_mps": float(np.mean(speed)) if has_gt and speed.size else None,
             "run_time_s": float(run.sum() * self.tick_dt),
             "final_mode": Mode(int(st.mode[n - 1])).name if n else None,
-            "safety_events": int(st.safety_events),
+            "safety_events": int(self._tracker.onsets),
+            "safety_ticks_by_code": dict(self._tracker.ticks_by_code),
             "tick_compute_us_p50": _pct_us(comp, 50),
             "tick_compute_us_p99": _pct_us(comp, 99),
             "policy_tick_compute_us_p50": _pct_us(comp[pol], 50),

@@ -51,6 +51,7 @@ class RobotState:
     remote: bytes = bytes(REMOTE_BYTES)
     motor_temp: np.ndarray | None = None
     motor_fault: np.ndarray | None = None
+    base_height_m: float | None = None  # only from a bridge with a height estimate (the G1 has none)
 
     @classmethod
     def zeros(cls, n: int) -> RobotState:

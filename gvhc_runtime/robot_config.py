@@ -64,8 +64,22 @@ class GainSet(_Strict):
     kd: list[float]
 
 
-class FallConfig(_Strict):
-    max_tilt_rad: Annotated[float, Field(gt=0)] = 1.0  # pelvis z-axis angle from vertical
+class SafetyConfig(_Strict):
+    """Thresholds of the safety layer. Angles [rad], rates [rad/s], heights [m], temperatures [deg C]."""
+
+    soft_limit_margin_rad: Annotated[float, Field(ge=0)] = 0.01  # targets clamped this far inside the limits
+    hard_limit_margin_rad: Annotated[float, Field(gt=0)] = 0.1  # measured q beyond a limit by this -> damp
+    velocity_limit_factor: Annotated[float, Field(gt=0)] = 1.5  # measured |dq| > factor x limit -> damp
+    max_target_step_rad: Annotated[float, Field(gt=0)] = 0.5  # per tick change of a driven target -> clamp
+    max_tilt_rad: Annotated[float, Field(gt=0)] = 1.0  # pelvis z axis from vertical -> damp
+    min_base_height_m: Annotated[float, Field(gt=0)] = 0.35  # where a bridge knows the height -> damp
+    max_base_rate_rad_s: Annotated[float, Field(gt=0)] = 8.0  # pelvis angular rate -> damp
+    quat_norm_tol: Annotated[float, Field(gt=0)] = 0.05
+    max_motor_temp_c: float = 90.0
+    watchdog_ticks: Annotated[int, Field(ge=1)] = 3  # ticks without fresh state -> damp
+    overrun_streak: Annotated[int, Field(ge=1)] = 10  # consecutive late ticks -> damp
+    self_collision_clearance_m: float = 0.0  # commanded pose closer than this -> damp
+    support_margin_m: float = 0.0  # CoM projection this far inside the feet's polygon while standing
 
 
 class StandConfig(_Strict):
@@ -88,7 +102,7 @@ class RobotConfig(_Strict):
     locked_joints: list[str] = []  # kept in their motor slot, removed from the simulated model (q fixed at 0)
     gains: dict[str, GainSet]
     damping_kd: list[float]
-    fall: FallConfig = FallConfig()
+    safety: SafetyConfig = SafetyConfig()
     stand: StandConfig = StandConfig()
     source: Path | None = Field(default=None, exclude=True)
 

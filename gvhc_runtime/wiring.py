@@ -127,5 +127,5 @@ def build_run(opts: RunOptions) -> Run:
         log = McapLogWriter(opts.log, n_motor=robot.n, n_obs=n_obs, n_action=n_act, metadata=meta)
     runtime = Runtime(bridge, machine, SafetyLayer(robot), tick_dt=opts.tick_dt,
                       operators=[ScheduledOperator(schedule)], policy=policy_ctl, log=log,
-                      fall_tilt_rad=robot.fall.max_tilt_rad, status=opts.status)
+                      fall_tilt_rad=robot.safety.max_tilt_rad, status=opts.status)
     return Run(robot, runtime, bridge, policy.cfg if policy else None, log)

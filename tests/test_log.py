@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -26,8 +27,11 @@ N_MOTOR, N_OBS, N_ACTION = 29, 47, 12
 T = 2000
 METADATA = {"robot_config": '{"name": "g1", "dof": 29}', "policy_config": '{"rate_hz": 50}', "run_args": "[]"}
 SUMMARY = {"ticks": T, "overruns": 3, "max_lateness_s": 0.000123456789, "ok": True, "nested": {"a": [1, 2.5]}}
-EVENTS = [(500, "mode", {"from": "STAND", "to": "RUN"}), (1200, "safety", {"level": 2, "why": "joint 3 limit"}),
-          (1999, "message", {"text": "bye", "vec": np.array([0.1, 0.2])})]  # fmt: skip
+EVENTS = [
+    (500, "mode", {"from": "STAND", "to": "RUN"}),
+    (1200, "safety", {"level": 2, "why": "joint 3 limit"}),
+    (1999, "message", {"text": "bye", "vec": np.array([0.1, 0.2])}),
+]
 
 
 @dataclass
@@ -67,9 +71,9 @@ def write_run(path: Path, *, with_motor_extras: bool = True) -> Sent:
         for k in range(T):
             t += 0.002 + rng.uniform(0, 1e-5)
             st = RobotState(
-                t=t, tick=k, q=_awkward(rng, N_MOTOR), dq=_awkward(rng, N_MOTOR), tau_est=_awkward(rng, N_MOTOR),
-                quat_wxyz=rng.standard_normal(4), gyro=rng.standard_normal(3), acc=rng.standard_normal(3),
-                remote=rng.bytes(40),
+                t=t, tick=k, q=_awkward(rng, N_MOTOR), dq=_awkward(rng, N_MOTOR),
+                tau_est=_awkward(rng, N_MOTOR), quat_wxyz=rng.standard_normal(4),
+                gyro=rng.standard_normal(3), acc=rng.standard_normal(3), remote=rng.bytes(40),
                 motor_temp=rng.uniform(20, 80, N_MOTOR) if with_motor_extras else None,
                 motor_fault=rng.integers(0, 2**31, N_MOTOR) if with_motor_extras else None,
             )  # fmt: skip
@@ -77,8 +81,12 @@ def write_run(path: Path, *, with_motor_extras: bool = True) -> Sent:
                 st.tau_est[:3] = [np.inf, -np.inf, np.nan]
             cmd = JointCommand(*(_awkward(rng, N_MOTOR) for _ in range(5)))
             mode = int(modes[k // 400 % len(modes)])
-            timing = dict(lateness_s=float(rng.uniform(0, 1e-3)), compute_s=float(rng.uniform(0, 1e-3)),
-                          overrun=bool(rng.random() < 0.05), safety_level=int(rng.integers(0, 3)))  # fmt: skip
+            timing = dict(
+                lateness_s=float(rng.uniform(0, 1e-3)),
+                compute_s=float(rng.uniform(0, 1e-3)),
+                overrun=bool(rng.random() < 0.05),
+                safety_level=int(rng.integers(0, 3)),
+            )
             obs = action = None
             if k % 10 == 0:
                 obs, action = _awkward(rng, N_OBS), _awkward(rng, N_ACTION)
@@ -94,10 +102,12 @@ def write_run(path: Path, *, with_motor_extras: bool = True) -> Sent:
             sent.add("command", t=t, tick=k, q=cmd.q, dq=cmd.dq, tau=cmd.tau, kp=cmd.kp, kd=cmd.kd)
             sent.add("timing", t=t, tick=k, lateness_s=timing["lateness_s"], compute_s=timing["compute_s"],
                      overrun=timing["overrun"])  # fmt: skip
-            sent.add("mode", t=t, tick=k, mode=mode, mode_name=Mode(mode).name, safety_level=timing["safety_level"])
+            sent.add("mode", t=t, tick=k, mode=mode, mode_name=Mode(mode).name,
+                     safety_level=timing["safety_level"])  # fmt: skip
             if obs is not None:
                 sent.add("policy", t=t, tick=k, obs=obs, action=action)
-            sent.add("ground_truth", t=t, tick=k, pos_w=base.pos_w, quat_wxyz=base.quat_wxyz, lin_vel_b=base.lin_vel_b)
+            sent.add("ground_truth", t=t, tick=k, pos_w=base.pos_w, quat_wxyz=base.quat_wxyz,
+                     lin_vel_b=base.lin_vel_b)  # fmt: skip
         w.close(SUMMARY)
         w.close({"ignored": True})  # idempotent
     return sent
@@ -158,11 +168,20 @@ def test_mcap_is_standard_and_times_monotone(run: tuple[Path, Sent]) -> None:
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == {"/state", "/command", "/policy", "/timing", "/mode", "/ground_truth", "/events", "/summary"}
+        assert set(topics) == {
+            "/state", "/command", "/policy", "/timing", "/mode", "/ground_truth", "/events", "/summary"
+        }  # fmt: skip
         assert all(c.message_encoding == "json" for c in topics.values())
         assert all(summary.schemas[c.schema_id].encoding == "jsonschema" for c in topics.values())
-        times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=False)]
+        messages = [m for _, _, m in reader.iter_messages(log_time_order=False)]
+    times = [m.log_time for m in messages]
     assert times == sorted(times)
+
+    def no_constants(name: str) -> None:
+        raise AssertionError(f"non-standard JSON constant {name}")
+
+    for m in messages:  # strict JSON (tick 3 holds inf, -inf and NaN: they are quoted)
+        json.loads(m.data, parse_constant=no_constants)
     assert times[0] == round(sent.state["t"][0] * 1e9)
 
 
@@ -193,8 +212,10 @@ def test_truncated_file_reads_a_prefix(run: tuple[Path, Sent], tmp_path: Path) -
     data = path.read_bytes()
     middles = _chunk_middles(path)
     assert len(middles) >= 3, "the test wants a log of several chunks"
-    cuts = {"60%": int(0.6 * len(data)), "90%": int(0.9 * len(data)), "mid chunk 2": middles[1],
-            "mid last chunk": middles[-1], "in magic": 5, "after header": 40, "no footer": len(data) - 9}  # fmt: skip
+    cuts = {
+        "60%": int(0.6 * len(data)), "90%": int(0.9 * len(data)), "mid chunk 2": middles[1],
+        "mid last chunk": middles[-1], "in magic": 5, "after header": 40, "no footer": len(data) - 9,
+    }  # fmt: skip
     rng = np.random.default_rng(1)
     cuts.update({f"random {i}": int(x) for i, x in enumerate(rng.integers(0, len(data), 6))})
     cut = tmp_path / "cut.mcap"
@@ -335,11 +356,27 @@ def test_writer_rejects_bad_input(tmp_path: Path) -> None:
         with pytest.raises(LogFormatError, match="must be numbers"):
             w.append(st, cmd, 0, **{**kw, "lateness_s": None})
         with pytest.raises(LogFormatError, match="40 bytes"):
-            w.append(RobotState(**{**{f: getattr(st, f) for f in st.__slots__}, "remote": b"12"}), cmd, 0, **kw)
+            short = RobotState(**{**{f: getattr(st, f) for f in st.__slots__}, "remote": b"12"})
+            w.append(short, cmd, 0, **kw)
         with pytest.raises(LogFormatError, match="together"):
             w.append(st, cmd, 0, obs=np.zeros(2), **kw)
         w.append(st, cmd, 0, **kw)
     assert len(read_log(tmp_path / "x.mcap").state["tick"]) == 1
+
+
+def test_dead_writer_process_is_reported(tmp_path: Path) -> None:
+    w = McapLogWriter(tmp_path / "dead.mcap", n_motor=3, n_obs=1, n_action=1, chunk_ticks=1)
+    st, cmd = RobotState.zeros(3), JointCommand.zero_torque(3)
+    kw = dict(lateness_s=0.0, compute_s=0.0, overrun=False, safety_level=0)
+    w.append(st, cmd, 0, **kw)
+    os.kill(w._proc.pid, signal.SIGKILL)
+    w._proc.wait()
+    with pytest.raises(LogFormatError, match="log writer process stopped"):
+        for _ in range(5):
+            w.append(st, cmd, 0, **kw)
+    with pytest.raises(LogFormatError, match="dead.mcap"):
+        w.close()
+    w.close()  # idempotent even after a failure
 
 
 def test_log_info_lists_channels_and_counts(run: tuple[Path, Sent], tmp_path: Path) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 
 from gvhc_runtime.records import Mode
 from gvhc_runtime.wiring import RunOptions, build_run
-from safety.layer import tilt_angle
+from safety.state_rules import tilt_angle
 
 
 class _Recorder:

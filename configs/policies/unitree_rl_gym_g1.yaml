@@ -28,15 +28,20 @@ onnx:
     - {input: h_in, output: h_out, shape: [1, 1, 64]}
     - {input: c_in, output: c_out, shape: [1, 1, 64]}
 hold:
-  # waist and arms held at 0, as the policy's own real-robot script does
+  # Waist and arms held at 0. The policy was trained on a 12-DoF model whose upper body is rigid. In
+  # MuJoCo, with unitree_rl_gym's real-robot hold gains (arms kp 100/100/50/50/20/20/20: the real arm
+  # joints add gear friction the MJCF lacks) the arms swing and the LSTM settles into a faster, turning
+  # gait: 0.67 m/s with ~0.13 rad/s yaw drift for vx = 0.5. Arms held 5x stiffer (kd 3x) reproduce the
+  # rigid upper body: 0.45 m/s, slow drift, the same for every engage time tried. For the real robot use
+  # unitree_rl_gym_g1_real.yaml, which carries the real-robot gains.
   joint_names: [waist_yaw_joint, waist_roll_joint, waist_pitch_joint,
                 left_shoulder_pitch_joint, left_shoulder_roll_joint, left_shoulder_yaw_joint, left_elbow_joint,
                 left_wrist_roll_joint, left_wrist_pitch_joint, left_wrist_yaw_joint,
                 right_shoulder_pitch_joint, right_shoulder_roll_joint, right_shoulder_yaw_joint, right_elbow_joint,
                 right_wrist_roll_joint, right_wrist_pitch_joint, right_wrist_yaw_joint]
   q: [0, 0, 0,  0, 0, 0, 0, 0, 0, 0,  0, 0, 0, 0, 0, 0, 0]
-  kp: [300, 300, 300,  100, 100, 50, 50, 20, 20, 20,  100, 100, 50, 50, 20, 20, 20]
-  kd: [3, 3, 3,  2, 2, 2, 2, 1, 1, 1,  2, 2, 2, 2, 1, 1, 1]
+  kp: [300, 300, 300,  500, 500, 250, 250, 100, 100, 100,  500, 500, 250, 250, 100, 100, 100]
+  kd: [3, 3, 3,  6, 6, 6, 6, 3, 3, 3,  6, 6, 6, 6, 3, 3, 3]
 command:
   max: [0.8, 0.5, 1.57]
   default: [0.0, 0.0, 0.0]

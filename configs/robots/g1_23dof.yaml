@@ -60,8 +60,20 @@ gains:
 # DAMP mode: kp 0 and this kd [N m s/rad]. Small enough for the lightest links at 500 Hz.
 damping_kd: [5, 5, 5, 5, 2, 2,  5, 5, 5, 5, 2, 2,  5, 2, 2,
              2, 2, 2, 2, 1, 0.5, 0.5,  2, 2, 2, 2, 1, 0.5, 0.5]
-fall:
+safety:
+  soft_limit_margin_rad: 0.01
+  hard_limit_margin_rad: 0.1
+  velocity_limit_factor: 1.5
+  max_target_step_rad: 0.5
   max_tilt_rad: 1.0
+  min_base_height_m: 0.35
+  max_base_rate_rad_s: 8.0
+  quat_norm_tol: 0.05
+  max_motor_temp_c: 90.0
+  watchdog_ticks: 3
+  overrun_streak: 10
+  self_collision_clearance_m: 0.0
+  support_margin_m: 0.0
 # The SDK keeps the 29-slot layout; these slots are unused on a 23-DoF robot (their joints are rigid in the model).
 locked_joints: [waist_roll_joint, waist_pitch_joint, left_wrist_pitch_joint, left_wrist_yaw_joint,
                 right_wrist_pitch_joint, right_wrist_yaw_joint]
