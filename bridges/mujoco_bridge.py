@@ -48,6 +48,7 @@ class MujocoBridge:
         self.cfg = cfg
         self.opts = opts or SimOptions()
         self.model, self.idx = build_model(cfg, self.opts)
+        self._dt = float(self.model.opt.timestep)
         self.data = mujoco.MjData(self.model)
         n = cfg.n
         self._n = n
@@ -92,6 +93,7 @@ class MujocoBridge:
         d.qpos[self._qadr] = q0[self._act]
         mujoco.mj_forward(self.model, d)
         self._tick = 0
+        self._steps = 0
 
     # -- the contract ----------------------------------------------------------------------------------
     @property
@@ -100,13 +102,14 @@ class MujocoBridge:
 
     @property
     def sim_time(self) -> float:
-        return float(self.data.time)
+        """Steps times dt: the same float the loop's schedule computes (data.time accumulates rounding)."""
+        return self._steps * self._dt
 
     def read(self) -> RobotState:
         if not self.lockstep:
             # simulated time starts at the first read, not at construction, so set-up time is not simulated
             if self._wall_offset is None:
-                self._wall_offset = self._clock.now() - self.data.time
+                self._wall_offset = self._clock.now() - self.sim_time
             self.step_until(self._clock.now() - self._wall_offset)
         d = self.data
         n = self._n
@@ -124,7 +127,7 @@ class MujocoBridge:
         mujoco.mju_mulQuat(quat, d.qpos[3:7], self._q_base_imu)
         gyro = self._R_imu_base @ d.qvel[3:6]
         return RobotState(
-            t=float(d.time),
+            t=self.sim_time,
             tick=self._tick,
             q=q,
             dq=dq,
@@ -171,11 +174,12 @@ class MujocoBridge:
         else:
             d.ctrl[self._aid] = self._kp * self._q_des + self._kd * self._dq_des + self._tau_ff
         mujoco.mj_step(self.model, d)
+        self._steps += 1
 
     def step_until(self, t: float) -> None:
-        # half a step of tolerance so float accumulation never adds or drops a step
-        half = 0.5 * self.model.opt.timestep
-        while self.data.time < t - half:
+        # half a step of tolerance so float rounding never adds or drops a step
+        target = t - 0.5 * self._dt
+        while self._steps * self._dt < target:
             self.step()
 
     def apply_force(self, body: str, force_w: np.ndarray, torque_w: np.ndarray | None = None) -> None:

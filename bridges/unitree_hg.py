@@ -335,13 +335,15 @@ def make_lowcmd(cmd: JointCommand, *, mode_machine: int, mode_pr: int = 0, enabl
     Values are rounded to float32 (the wire type); the message holds exactly the values sent.
     Non-finite values are NOT filtered here: that is the safety layer's job.
     """
-    n = cmd.n
-    _check_n(n, "make_lowcmd")
-    for name in ("dq", "tau", "kp", "kd"):
-        if getattr(cmd, name).shape != (n,):
-            raise ConfigError(f"make_lowcmd: JointCommand.{name} has shape {getattr(cmd, name).shape}, q has ({n},)")
-    mm = _check_u8(mode_machine, "mode_machine")
-    mp = _check_u8(mode_pr, "mode_pr")
+    n = cmd.q.shape[0]
+    if n > N_SLOTS or cmd.dq.shape != cmd.q.shape or cmd.tau.shape != cmd.q.shape or cmd.kp.shape != cmd.q.shape \
+            or cmd.kd.shape != cmd.q.shape:  # fmt: skip
+        _check_n(n, "make_lowcmd")
+        raise ConfigError(f"make_lowcmd: JointCommand arrays disagree in shape: q {cmd.q.shape}, dq {cmd.dq.shape}, "
+                          f"tau {cmd.tau.shape}, kp {cmd.kp.shape}, kd {cmd.kd.shape}")  # fmt: skip
+    if not (0 <= mode_machine <= 255 and 0 <= mode_pr <= 255):
+        raise ConfigError(f"make_lowcmd: mode_machine and mode_pr must be 0..255 (uint8), got {mode_machine}, {mode_pr}")
+    mm, mp = int(mode_machine), int(mode_pr)
 
     w = np.zeros(_LC_WORDS, dtype="<u4")
     motors = w[_LC_M0 : _LC_M0 + _CMD_W * N_SLOTS].reshape(N_SLOTS, _CMD_W)
@@ -353,20 +355,20 @@ def make_lowcmd(cmd: JointCommand, *, mode_machine: int, mode_pr: int = 0, enabl
     f[:n, 5] = cmd.kd
     if enabled is None:
         motors[:n, 0] = 1
+        modes = _MODES_FIRST[n]
     else:
         en = np.asarray(enabled)
         if en.shape != (n,):
             raise ConfigError(f"make_lowcmd: enabled has shape {en.shape}, expected ({n},)")
         motors[:n, 0] = en.astype(bool)
+        modes = motors[:, 0].tolist()
     w[0] = mp | (mm << 8)
     crc = crc32_words(w[: _LC_WORDS - 1])
-
-    modes = motors[:, 0].tolist()
     q, dq, tau, kp, kd = f[:, 1:6].T.tolist()
-    msg = LowCmd_(mp, mm, list(map(MotorCmd_, modes, q, dq, tau, kp, kd, _ZEROS35)), [0, 0, 0, 0], crc)
-    return msg
+    return LowCmd_(mp, mm, list(map(MotorCmd_, modes, q, dq, tau, kp, kd, _ZEROS35)), [0, 0, 0, 0], crc)
 
 
+_MODES_FIRST = [(1,) * k + (0,) * (N_SLOTS - k) for k in range(N_SLOTS + 1)]  # mode per slot, first k enabled
 _ZEROS35 = (0,) * N_SLOTS
 
 

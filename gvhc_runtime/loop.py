@@ -163,6 +163,7 @@ class Runtime:
         log: TickLog | None = None,
         fall_height_m: float = 0.4,
         fall_tilt_rad: float = 1.0,
+        lost_state_s: float = 0.5,
         status: bool = False,
     ) -> None:
         self.bridge = bridge
@@ -175,6 +176,10 @@ class Runtime:
         self.fall_height_m = fall_height_m
         self.fall_tilt_rad = fall_tilt_rad
         self.status = status
+        # without state for this long the robot is lost: after the damping the loop ends instead of
+        # commanding blind until the duration runs out
+        self.lost_state_s = lost_state_s
+        self.exit_reason = "duration"
         self._last_state: RobotState | None = None
         self._last_cmd: JointCommand | None = None
         self.stats = LoopStats(0)
@@ -242,7 +247,7 @@ class Runtime:
         i = 0
         last_status = perf()
         t_start = clock.now()
-        self._t_start = t_start
+        last_fresh = t_start
         try:
             while k < n:
                 deadline = t_start + k * period
@@ -251,6 +256,12 @@ class Runtime:
                 state = self.bridge.read()
                 fresh = state is not None
                 stale = self.safety.check_timing(fresh, late > period)
+                if fresh:
+                    last_fresh = deadline
+                elif deadline - last_fresh > self.lost_state_s and self._last_state is not None:
+                    self.exit_reason = f"no state for {deadline - last_fresh:.3f} s"
+                    self._event(self._last_state.t, "message", {"text": f"loop ends: {self.exit_reason}"})
+                    break
                 if not fresh:
                     state = self._last_state
                     if state is None:  # nothing heard yet: nothing to act on
@@ -365,6 +376,7 @@ class Runtime:
             "mean_forward_speed_mps": float(np.mean(speed)) if has_gt and speed.size else None,
             "run_time_s": float(run.sum() * self.tick_dt),
             "final_mode": Mode(int(st.mode[n - 1])).name if n else None,
+            "exit_reason": self.exit_reason,
             "safety_events": int(self._tracker.onsets),
             "safety_ticks_by_code": dict(self._tracker.ticks_by_code),
             "tick_compute_us_p50": _pct_us(comp, 50),

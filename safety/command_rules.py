@@ -67,7 +67,11 @@ class VelocityClamp:
 
 
 class TorqueClamp:
-    """Move q* so the motor torque at the current state stays within the effort limit; report by how much."""
+    """Keep the motor torque at the current state within the effort limit, and say by how much.
+
+    Driven joints (kp > 0): move q*. Joints without stiffness (damping, at speed): scale kd and the
+    feed-forward down to the limit, which is what the saturating motor would do anyway.
+    """
 
     def __init__(self, cfg: RobotConfig) -> None:
         self.cfg = cfg
@@ -75,17 +79,24 @@ class TorqueClamp:
 
     def apply(self, state: RobotState, cmd: JointCommand) -> Verdict | None:
         tau = cmd.kp * (cmd.q - state.q) + cmd.kd * (cmd.dq - state.dq) + cmd.tau
-        if not (np.abs(tau) > self._effort).any():
+        over = np.abs(tau) > self._effort
+        if not over.any():
             return None
+        driven = cmd.kp > 0
         lo, hi = torque_bounds(state, cmd, self._effort)
         q = cmd.q
-        mask = (cmd.kp > 0) & ((q < lo) | (q > hi))
-        if not mask.any():
-            return None  # only damping or feed-forward is over the limit: the motor saturates it
-        shift = float(np.maximum(lo - q, q - hi)[mask].max())
-        np.copyto(q, np.clip(q, lo, hi), where=mask)
-        return Verdict(Level.CLAMPED, "torque_limit", f"target moved up to {shift:.3f} rad to keep the torque "
-                       f"inside the effort limit", joint_names(self.cfg, mask), {"max_shift_rad": shift})
+        move = driven & ((q < lo) | (q > hi))
+        shift = float(np.maximum(lo - q, q - hi)[move].max()) if move.any() else 0.0
+        np.copyto(q, np.clip(q, lo, hi), where=move)
+        soft = over & ~driven
+        if soft.any():
+            scale = np.where(soft, self._effort / np.maximum(np.abs(tau), 1e-12), 1.0)
+            cmd.kd *= scale
+            cmd.tau *= scale
+        mask = move | soft
+        return Verdict(Level.CLAMPED, "torque_limit", f"command reduced to keep the torque inside the effort limit "
+                       f"(target moved up to {shift:.3f} rad)", joint_names(self.cfg, mask),
+                       {"max_shift_rad": shift, "max_torque_nm": float(np.abs(tau[over]).max())})
 
 
 class JointLimitClamp:

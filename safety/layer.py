@@ -39,7 +39,8 @@ class SafetyLayer:
         self.fall = FallDetector(cfg)
         self.watchdog = Watchdog(cfg.safety.watchdog_ticks, cfg.safety.overrun_streak)
         self._rate = TargetRateLimit(cfg)
-        self._rules: list[CommandRule] = [self._rate, VelocityClamp(cfg), TorqueClamp(cfg), JointLimitClamp(cfg)]
+        self._torque = TorqueClamp(cfg)
+        self._rules: list[CommandRule] = [self._rate, VelocityClamp(cfg), self._torque, JointLimitClamp(cfg)]
         self.model_rules = list(model_rules or [])
         self._estop: str | None = None
 
@@ -57,8 +58,11 @@ class SafetyLayer:
 
     # -- the two questions ----------------------------------------------------------------------------
     def damping(self, state: RobotState | None) -> JointCommand:
+        """kp 0, kd per motor; q (irrelevant at kp 0) is the measured pose, made finite and inside limits."""
         q = state.q if state is not None else np.zeros(self.cfg.n)
-        return JointCommand.damping(q, self._kd)
+        cmd = JointCommand.damping(q, self._kd)
+        np.clip(cmd.q, self.cfg.q_lower, self.cfg.q_upper, out=cmd.q)
+        return cmd
 
     def check_timing(self, fresh: bool, late: bool) -> Verdict | None:
         """The watchdog: call once per tick with whether a fresh state arrived and the tick was late."""
@@ -75,10 +79,16 @@ class SafetyLayer:
 
     def filter(self, state: RobotState, cmd: JointCommand, mode: Mode = Mode.RUN) -> tuple[JointCommand, list[Verdict]]:
         """The command that may be sent (a new object), and what was changed."""
+        bad = None
         if not all_finite(cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd):
+            bad = Verdict(Level.DAMP, "nan_command", "controller produced NaN or inf")
+        elif cmd.kp.min() < 0.0 or cmd.kd.min() < 0.0:
+            bad = Verdict(Level.DAMP, "negative_gain", "controller produced a negative kp or kd")
+        if bad is not None:
             out = self.damping(state)
+            extra = self._torque.apply(state, out)
             self._rate.sent(out)
-            return out, [Verdict(Level.DAMP, "nan_command", "controller produced NaN or inf")]
+            return out, [bad] + ([extra] if extra is not None else [])
         cmd = cmd.copy()
         verdicts = [v for v in (r.apply(state, cmd) for r in self._rules) if v is not None]
         for rule in self.model_rules:
@@ -87,6 +97,7 @@ class SafetyLayer:
                 verdicts.append(v)
                 if v.level >= Level.DAMP:
                     cmd = self.damping(state)
+                    self._torque.apply(state, cmd)
                     break
         self._rate.sent(cmd)
         return cmd, verdicts

@@ -111,7 +111,7 @@ class PinModel:
         geom_model, geom_data: collision geometry; ``geom_model.collisionPairs`` holds only the active pairs.
         nq, nv: Pinocchio configuration / velocity sizes (7 + joints, 6 + joints).
         body_names: MJCF body names, in the row order of :meth:`body_poses`.
-        geom_names: collision geom names.
+        geom_names: collision geom names; geom_bodies: the MJCF body of each, same order.
         active_pairs: (geom_a, geom_b) names of the checked pairs, in ``collisionPairs`` order.
         filtered_pairs: the removed pairs with their reason (:class:`FilteredPair`).
         q_idx: (n,) index into q_pin of each motor slot, -1 for locked joints.
@@ -158,10 +158,13 @@ class PinModel:
         self.body_names: tuple[str, ...] = tuple(m.frames[f].name for f in self._body_frames)
         if cfg.base_body not in self.body_names:
             raise ConfigError(f"{cfg.source}: base_body {cfg.base_body!r} is not a body in {path}")
+        if m.frames[m.getFrameId(cfg.base_body, pin.FrameType.BODY)].parentJoint != 1:
+            raise ConfigError(f"{cfg.source}: base_body {cfg.base_body!r} is not the MJCF's free-floating root body")
 
         # Collision geometry.
         gm = pin.buildGeomFromMJCF(m, path, pin.COLLISION)
         self.geom_names: tuple[str, ...] = tuple(g.name for g in gm.geometryObjects)
+        self.geom_bodies: tuple[str, ...] = tuple(m.frames[g.parentFrame].name for g in gm.geometryObjects)
         self._geom_joint = np.array([g.parentJoint for g in gm.geometryObjects], dtype=np.int64)
         self._foot_local = self._foot_geometry(gm, path)
         self.geom_model: pin.GeometryModel = gm
@@ -291,9 +294,10 @@ class PinModel:
 
         pairs: (geom_a, geom_b) names from :attr:`active_pairs` (either order); None = all active pairs.
         The gradient is ``n . (J_b(p_b) - J_a(p_a))`` with p_a, p_b coal's witness points, n its normal from
-        a to b and J the world-aligned linear Jacobian of the point fixed on each geom's body. It is exact for
-        separated pairs; for penetrating pairs it is the gradient of the penetration depth at fixed witness
-        points (good to first order).
+        a to b and J the world-frame linear Jacobian of the point fixed on each geom's body (the envelope
+        theorem: the witness points' own motion along the surfaces does not change d to first order). For
+        capsules and spheres this holds for penetrating pairs too (d < 0); the tests check it against central
+        finite differences in both cases. Cost: ~2.5 us per pair plus ~10 us, Python loop over the pairs.
         """
         if pairs is None:
             pairs = self.active_pairs

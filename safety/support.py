@@ -7,53 +7,52 @@ Feed them from :meth:`safety.pin_model.PinModel.foot_points` and :meth:`~safety.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
 
 
-def _cross2(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+def _turn(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
     """z of (a - o) x (b - o): > 0 when o -> a -> b turns left (counter-clockwise)."""
-    return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 
 
 def support_polygon(points_xy: np.ndarray) -> np.ndarray:
     """Convex hull (m, 2) of (k, 2) points, counter-clockwise, collinear points dropped.
 
     Degenerate input gives a degenerate polygon: one distinct point -> (1, 2), all points on a line -> its two
-    extreme points (2, 2). Raises ValueError on an empty or non-finite input.
+    extreme points (2, 2). Raises ValueError on an empty or non-finite input. Andrew's monotone chain on
+    plain floats (a foot's few dozen points: ~15 us; numpy per-point indexing would cost ~10x more).
     """
     pts = np.asarray(points_xy, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
         raise ValueError(f"points_xy: expected a non-empty (k, 2) array, got shape {pts.shape}")
     if not np.isfinite(pts).all():
         raise ValueError("points_xy: non-finite coordinates")
-    pts = np.unique(pts, axis=0)  # sorted by x, then y: what the monotone chain needs
-    if len(pts) < 3:
-        return pts.copy()
-    # Andrew's monotone chain: lower hull left to right, upper hull right to left.
-    lower: list[np.ndarray] = []
-    for p in pts:
-        while len(lower) >= 2 and _cross2(lower[-2], lower[-1], p) <= 0.0:
+    p = sorted(set(map(tuple, pts.tolist())))  # by x, then y: what the monotone chain needs
+    if len(p) < 3:
+        return np.array(p, dtype=np.float64)
+    lower: list[tuple[float, float]] = []  # left to right
+    for q in p:
+        while len(lower) >= 2 and _turn(lower[-2], lower[-1], q) <= 0.0:
             lower.pop()
-        lower.append(p)
-    upper: list[np.ndarray] = []
-    for p in pts[::-1]:
-        while len(upper) >= 2 and _cross2(upper[-2], upper[-1], p) <= 0.0:
+        lower.append(q)
+    upper: list[tuple[float, float]] = []  # right to left
+    for q in reversed(p):
+        while len(upper) >= 2 and _turn(upper[-2], upper[-1], q) <= 0.0:
             upper.pop()
-        upper.append(p)
-    hull = np.array(lower[:-1] + upper[:-1])
-    return hull
+        upper.append(q)
+    return np.array(lower[:-1] + upper[:-1], dtype=np.float64)  # collinear input: its two ends
 
 
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance from point p (2,) to each segment a[i] -> b[i] ((s, 2) arrays)."""
-    ab = b - a
-    ap = p - a
-    len2 = np.einsum("ij,ij->i", ab, ab)
-    t = np.clip(np.einsum("ij,ij->i", ap, ab) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
-    closest = a + t[:, None] * ab
-    return np.linalg.norm(p - closest, axis=1)
+def _segment_distance(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """Distance from (px, py) to the segment (ax, ay) -> (bx, by)."""
+    ex, ey = bx - ax, by - ay
+    len2 = ex * ex + ey * ey
+    t = 0.0 if len2 <= 0.0 else min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / len2))
+    dx, dy = px - (ax + t * ex), py - (ay + t * ey)
+    return math.sqrt(dx * dx + dy * dy)
 
 
 def point_in_polygon_margin(p_xy: np.ndarray, poly: np.ndarray) -> float:
@@ -61,25 +60,27 @@ def point_in_polygon_margin(p_xy: np.ndarray, poly: np.ndarray) -> float:
 
     Positive inside (distance to the nearest edge), negative outside (minus the distance to the polygon),
     0 on the boundary. A degenerate polygon (a point or a segment) has no inside: the result is minus the
-    distance to it.
+    distance to it. Plain-float loop: a support polygon has a few dozen vertices at most.
     """
-    p = np.asarray(p_xy, dtype=np.float64).reshape(2)
+    px, py = np.asarray(p_xy, dtype=np.float64).reshape(2).tolist()
     v = np.asarray(poly, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 2 or len(v) == 0:
         raise ValueError(f"poly: expected a non-empty (m, 2) array, got shape {v.shape}")
-    if len(v) == 1:
-        return -float(np.linalg.norm(p - v[0]))
-    if len(v) == 2:
-        return -float(_segment_distance(p, v[:1], v[1:])[0])
-    a = v
-    b = np.roll(v, -1, axis=0)
-    e = b - a
-    elen = np.linalg.norm(e, axis=1)
-    # Left of each CCW edge = inside; signed distance to the edge's line.
-    side = (e[:, 0] * (p[1] - a[:, 1]) - e[:, 1] * (p[0] - a[:, 0])) / np.where(elen > 0, elen, 1.0)
-    if (side >= 0.0).all():
-        return float(side.min())
-    return -float(_segment_distance(p, a, b).min())
+    verts = v.tolist()
+    if len(verts) == 1:
+        return -math.hypot(px - verts[0][0], py - verts[0][1])
+    if len(verts) == 2:
+        return -_segment_distance(px, py, *verts[0], *verts[1])
+    inside = math.inf  # min over edges of the signed distance to the edge's line, left (inside) positive
+    for (ax, ay), (bx, by) in zip(verts, verts[1:] + verts[:1]):
+        ex, ey = bx - ax, by - ay
+        elen = math.sqrt(ex * ex + ey * ey)
+        if elen > 0.0:
+            inside = min(inside, (ex * (py - ay) - ey * (px - ax)) / elen)
+    if inside >= 0.0:
+        return inside
+    return -min(_segment_distance(px, py, ax, ay, bx, by)
+                for (ax, ay), (bx, by) in zip(verts, verts[1:] + verts[:1]))  # fmt: skip
 
 
 def feet_in_contact(

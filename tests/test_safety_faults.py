@@ -1,0 +1,188 @@
+"""Fault injection in simulation: every fault ends in damping, fast, with the reason in the log."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import onnx
+import yaml
+from onnx import TensorProto, helper
+
+from bridges.faults import FaultyBridge, Push, StateDropout
+from gvhc_runtime.log_reader import read_log
+from gvhc_runtime.records import Mode
+from gvhc_runtime.wiring import RunOptions, build_run
+from safety.state_rules import tilt_angle
+from tests.conftest import POLICY_YAML, ROOT
+
+POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
+
+
+class Recorder:
+    """A TickLog keeping what was sent each tick (in memory), plus events."""
+
+    def __init__(self) -> None:
+        self.t, self.mode, self.q_cmd, self.kp, self.tau_motor, self.tilt = [], [], [], [], [], []
+        self.events: list[tuple[float, str, dict]] = []
+
+    def append(self, state, cmd, mode, **kw) -> None:
+        self.t.append(state.t)
+        self.mode.append(mode)
+        self.q_cmd.append(cmd.q.copy())
+        self.kp.append(cmd.kp.copy())
+        self.tau_motor.append(cmd.kp * (cmd.q - state.q) + cmd.kd * (cmd.dq - state.dq) + cmd.tau)
+        self.tilt.append(tilt_angle(state.quat_wxyz))
+
+    def event(self, t, kind, data) -> None:
+        self.events.append((t, kind, data))
+
+    def codes(self) -> list[str]:
+        return [d.get("code") for _, k, d in self.events if k == "safety"]
+
+
+def test_policy_nan_at_5s_damps_within_one_tick(tmp_path):
+    log = tmp_path / "nan.mcap"
+    run = build_run(RunOptions(policy=POLICY, command=(0.5, 0, 0), schedule="stand@0,run@2", log=log))
+    policy = run.runtime.policy.policy
+    clock = run.bridge.clock
+    real_act = policy.act
+
+    def act(obs):
+        a = real_act(obs)
+        return a * np.nan if clock.now() >= 5.0 - 1e-6 else a
+
+    policy.act = act
+    try:
+        run.runtime.run(6.0)
+    finally:
+        run.close(run.runtime.summary())
+    data = read_log(log)
+    t = data.mode["t"]
+    mode = data.mode["mode"]
+    first_nan_tick = int(np.argmax(t >= 5.0 - 1e-6))  # a policy tick: the NaN comes out here
+    assert mode[first_nan_tick - 1] == Mode.RUN
+    assert np.any(data.command["kp"][first_nan_tick - 1] > 0.0)
+    # the command sent on the very tick the NaN appeared is damping; the mode machine is in DAMP from the next
+    assert np.all(data.command["kp"][first_nan_tick:] == 0.0), "damping on the tick the NaN appeared"
+    assert data.mode["safety_level"][first_nan_tick] >= 2
+    assert np.all(mode[first_nan_tick + 1 :] == Mode.DAMP)
+    assert np.isfinite(data.command["q"]).all()
+    events = [e for e in data.events if e["kind"] == "safety"]
+    assert any(e["data"]["code"] == "nan_command" for e in events)
+    mode_events = [e for e in data.events if e["kind"] == "mode"]
+    assert mode_events[-1]["data"]["to"] == "DAMP" and "nan_command" in mode_events[-1]["data"]["reason"]
+
+
+def _constant_policy(tmp_path, action: np.ndarray):
+    """A real ONNX policy (no recurrent state) that always outputs `action`, with the walking config."""
+    x = helper.make_tensor_value_info("obs", TensorProto.FLOAT, [1, 47])
+    y = helper.make_tensor_value_info("actions", TensorProto.FLOAT, [1, 12])
+    zero = helper.make_tensor("zero", TensorProto.FLOAT, [47, 12], [0.0] * (47 * 12))
+    bias = helper.make_tensor("bias", TensorProto.FLOAT, [1, 12], action.astype(np.float32).tolist())
+    nodes = [helper.make_node("MatMul", ["obs", "zero"], ["z"]), helper.make_node("Add", ["z", "bias"], ["actions"])]
+    model = helper.make_model(helper.make_graph(nodes, "const", [x], [y], [zero, bias]),
+                              opset_imports=[helper.make_opsetid("", 17)])
+    path = tmp_path / "const.onnx"
+    onnx.save(model, str(path))
+    cfg = yaml.safe_load(POLICY_YAML.read_text())
+    cfg["onnx"]["recurrent"] = []
+    cfg_path = tmp_path / "const.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    return path, cfg_path
+
+
+def test_knee_driven_to_3_rad_is_clamped_inside_limits_and_effort(tmp_path):
+    action = np.zeros(12)
+    action[3] = (3.0 - 0.3) / 0.25  # left knee target +3 rad (limit 2.88)
+    path, cfg = _constant_policy(tmp_path, action)
+    run = build_run(RunOptions(policy=path, policy_config=cfg, schedule="stand@0,run@1"))
+    rec = Recorder()
+    run.runtime.log = rec
+    try:
+        run.runtime.run(3.0)
+    finally:
+        run.close()
+    robot = run.robot
+    q_cmd = np.array(rec.q_cmd)
+    tau = np.array(rec.tau_motor)
+    assert np.all(q_cmd <= robot.q_upper + 1e-12) and np.all(q_cmd >= robot.q_lower - 1e-12)
+    assert np.all(np.abs(tau) <= robot.effort_limit + 1e-9), "torque inside the effort limit every tick"
+    assert {"joint_limit", "torque_limit"} <= set(rec.codes())
+    # it never got beyond limits; it either stayed up or was damped
+    st = run.runtime.stats
+    z = st.base_z[: st.ticks]
+    assert np.nanmin(z) > 0.5 or Mode.DAMP in rec.mode
+
+
+def test_push_topples_robot_fall_detected_and_damped_within_20ms():
+    run = build_run(RunOptions(policy=POLICY, schedule="stand@0,run@1"))
+    faulty = FaultyBridge(run.bridge, pushes=[Push(at_s=2.0, force_w=(900.0, 0.0, 0.0), duration_s=0.2)])
+    run.runtime.bridge = faulty
+    rec = Recorder()
+    run.runtime.log = rec
+    try:
+        run.runtime.run(4.0)
+    finally:
+        run.close()
+    limit = run.robot.safety.max_tilt_rad
+    tilt = np.array(rec.tilt)
+    crossed = int(np.argmax(tilt > limit))
+    assert tilt[crossed] > limit, "the push must topple the robot"
+    damped = next(i for i in range(crossed, len(rec.mode)) if rec.mode[i] == Mode.DAMP)
+    assert rec.t[damped] - rec.t[crossed] <= 0.020
+    assert "tilt" in rec.codes()
+
+
+def test_state_stops_damping_within_watchdog_and_clean_exit(tmp_path):
+    log = tmp_path / "lost.mcap"
+    run = build_run(RunOptions(policy=POLICY, schedule="stand@0,run@1", log=log))
+    run.runtime.bridge = FaultyBridge(run.bridge, dropouts=[StateDropout(start_s=2.0)])
+    sent = []
+    inner_write = run.bridge.write
+
+    def write(cmd):
+        sent.append((run.bridge.sim_time, cmd.kp.copy(), cmd.kd.copy()))
+        inner_write(cmd)
+
+    run.bridge.write = write
+    try:
+        run.runtime.run(5.0)
+        summary = run.runtime.summary()
+    finally:
+        run.close(run.runtime.summary())
+    dt = run.runtime.tick_dt
+    fired = 2.0 + (run.robot.safety.watchdog_ticks - 1) * dt  # the n-th tick without state damps
+    after = [(t, kp, kd) for t, kp, kd in sent if t >= fired - 1e-9]
+    assert after, "damping is sent after the watchdog fired"
+    assert all(np.all(kp == 0.0) and np.any(kd > 0.0) for _, kp, kd in after)
+    before = [(t, kp) for t, kp, _ in sent if 2.0 - 1e-9 <= t < fired - 1e-9]
+    assert len(before) == run.robot.safety.watchdog_ticks - 1
+    assert all(np.any(kp > 0) for _, kp in before), "within the timeout the last command is held"
+    assert summary["exit_reason"].startswith("no state")
+    data = read_log(log)
+    assert not data.truncated and data.summary is not None
+    assert any(e["data"].get("code") == "stale_state" for e in data.events if e["kind"] == "safety")
+
+
+def test_estop_latches_until_reset_and_reset_lands_in_damp():
+    run = build_run(RunOptions(policy=POLICY, schedule="stand@0"))
+    rt = run.runtime
+    try:
+        rt.run(0.5)
+        rt.safety.estop("operator pressed e-stop")
+        state = run.bridge.read()
+        rt.tick(state)
+        assert rt.machine.mode == Mode.ESTOP
+        for _ in range(5):
+            assert not rt.machine.request(Mode.STAND, "operator") or rt.machine.mode == Mode.ESTOP
+            cmd, level = rt.tick(run.bridge.read())
+            assert rt.machine.mode == Mode.ESTOP and np.all(cmd.kp == 0.0) and level == 3
+        assert rt.reset_estop()
+        rt.tick(run.bridge.read())
+        assert rt.machine.mode == Mode.DAMP
+        assert rt.machine.request(Mode.STAND, "operator")
+        rt.tick(run.bridge.read())
+        assert rt.machine.mode == Mode.STAND
+    finally:
+        run.close()
