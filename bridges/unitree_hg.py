@@ -326,7 +326,9 @@ def _check_u8(v: int, name: str) -> int:
     return int(v)
 
 
-def make_lowcmd(cmd: JointCommand, *, mode_machine: int, mode_pr: int = 0, enabled: np.ndarray | None = None) -> LowCmd_:
+def make_lowcmd(
+    cmd: JointCommand, *, mode_machine: int, mode_pr: int = 0, enabled: np.ndarray | None = None
+) -> LowCmd_:
     """JointCommand (n motors, motor order) -> LowCmd_ with its crc set.
 
     mode_machine: echo LowState_.mode_machine (the robot ignores commands with another value).
@@ -342,7 +344,9 @@ def make_lowcmd(cmd: JointCommand, *, mode_machine: int, mode_pr: int = 0, enabl
         raise ConfigError(f"make_lowcmd: JointCommand arrays disagree in shape: q {cmd.q.shape}, dq {cmd.dq.shape}, "
                           f"tau {cmd.tau.shape}, kp {cmd.kp.shape}, kd {cmd.kd.shape}")  # fmt: skip
     if not (0 <= mode_machine <= 255 and 0 <= mode_pr <= 255):
-        raise ConfigError(f"make_lowcmd: mode_machine and mode_pr must be 0..255 (uint8), got {mode_machine}, {mode_pr}")
+        raise ConfigError(
+            f"make_lowcmd: mode_machine and mode_pr must be 0..255 (uint8), got {mode_machine}, {mode_pr}"
+        )
     mm, mp = int(mode_machine), int(mode_pr)
 
     w = np.zeros(_LC_WORDS, dtype="<u4")

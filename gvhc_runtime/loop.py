@@ -128,6 +128,7 @@ class LoopStats:
     fwd_speed: np.ndarray = field(init=False)
     ticks: int = 0
     first_tick_wall: float | None = None  # time.time() at the first tick, for start-up measurements
+    wall_s: float = 0.0  # wall-clock seconds the loop ran
     overruns: int = 0
     skipped: int = 0
 
@@ -248,6 +249,7 @@ class Runtime:
         last_status = perf()
         t_start = clock.now()
         last_fresh = t_start
+        wall0 = perf()
         try:
             while k < n:
                 deadline = t_start + k * period
@@ -316,6 +318,7 @@ class Runtime:
             self.stop_with_damping(f"loop stopped by {type(e).__name__}: {e}")
             raise
         finally:
+            st.wall_s = perf() - wall0
             gc.unfreeze()
             if gc_was_enabled:
                 gc.enable()
@@ -389,4 +392,6 @@ class Runtime:
             "lateness_us_p99": _pct_us(st.lateness_s[:n], 99),
             "lateness_us_max": _pct_us(st.lateness_s[:n], 100),
             "startup_s": startup_s,
+            "wall_s": st.wall_s,
+            "real_time_factor": (n + st.skipped) * self.tick_dt / st.wall_s if st.wall_s > 0 else None,
         }
