@@ -92,6 +92,8 @@ def build_run(opts: RunOptions) -> Run:
     from controllers.policy import PolicyController, stand_pose
     from controllers.stand import StandController
     from safety.layer import SafetyLayer
+    from safety.model_rules import BalanceRule, SelfCollisionRule
+    from safety.pin_model import PinModel
 
     robot = load_robot_config(opts.robot)
     schedule = parse_schedule(opts.schedule)
@@ -125,7 +127,10 @@ def build_run(opts: RunOptions) -> Run:
             meta["policy_config"] = policy.cfg.to_json()
             meta["policy_obs_layout"] = json.dumps(policy_ctl.obs_builder.layout)
         log = McapLogWriter(opts.log, n_motor=robot.n, n_obs=n_obs, n_action=n_act, metadata=meta)
-    runtime = Runtime(bridge, machine, SafetyLayer(robot), tick_dt=opts.tick_dt,
+    pin_model = PinModel(robot)
+    rules = [SelfCollisionRule(pin_model, robot.safety.self_collision_clearance_m),
+             BalanceRule(pin_model, robot.safety.support_margin_m)]
+    runtime = Runtime(bridge, machine, SafetyLayer(robot, rules), tick_dt=opts.tick_dt,
                       operators=[ScheduledOperator(schedule)], policy=policy_ctl, log=log,
                       fall_tilt_rad=robot.safety.max_tilt_rad, status=opts.status)
     return Run(robot, runtime, bridge, policy.cfg if policy else None, log)

@@ -72,7 +72,9 @@ safety:
   max_motor_temp_c: 90.0
   watchdog_ticks: 3
   overrun_streak: 10
-  self_collision_clearance_m: 0.0
+  # capsules over-approximate the links: with the arms held at 0 walking brushes hand and thigh capsules
+  # up to 4.4 cm deep; an arm through the torso is 8-10 cm deep
+  self_collision_clearance_m: -0.06
   support_margin_m: 0.0
 # The SDK keeps the 29-slot layout; these slots are unused on a 23-DoF robot (their joints are rigid in the model).
 locked_joints: [waist_roll_joint, waist_pitch_joint, left_wrist_pitch_joint, left_wrist_yaw_joint,

@@ -72,5 +72,7 @@ safety:
   max_motor_temp_c: 90.0
   watchdog_ticks: 3
   overrun_streak: 10
-  self_collision_clearance_m: 0.0
+  # capsules over-approximate the links: with the arms held at 0 walking brushes hand and thigh capsules
+  # up to 4.4 cm deep; an arm through the torso is 8-10 cm deep
+  self_collision_clearance_m: -0.06
   support_margin_m: 0.0

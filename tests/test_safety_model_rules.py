@@ -1,0 +1,95 @@
+"""Model-based rules: a self-colliding command is flagged before it is sent; balance is watched in STAND."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gvhc_runtime.records import JointCommand, Mode, RobotState
+from gvhc_runtime.robot_config import load_robot_config
+from gvhc_runtime.wiring import RunOptions, build_run
+from safety.layer import SafetyLayer
+from safety.model_rules import BalanceRule, SelfCollisionRule
+from safety.pin_model import PinModel
+from safety.verdict import Level
+
+CFG = load_robot_config("g1_29dof")
+
+
+@pytest.fixture(scope="module")
+def pm() -> PinModel:
+    return PinModel(CFG)
+
+
+def _state(q: np.ndarray, quat=(1.0, 0.0, 0.0, 0.0)) -> RobotState:
+    n = CFG.n
+    return RobotState(t=0.0, tick=1, q=q.copy(), dq=np.zeros(n), tau_est=np.zeros(n), quat_wxyz=np.array(quat),
+                      gyro=np.zeros(3), acc=np.array([0, 0, 9.81]))
+
+
+def _arm_through_torso() -> np.ndarray:
+    q = CFG.q_default.copy()
+    q[CFG.index_of("left_shoulder_pitch_joint")] = -1.0
+    q[CFG.index_of("left_shoulder_roll_joint")] = -1.2  # inward: the upper arm enters the torso
+    q[CFG.index_of("left_elbow_joint")] = 1.5
+    return q
+
+
+def test_arm_through_torso_is_flagged_before_it_is_sent(pm):
+    layer = SafetyLayer(CFG, [SelfCollisionRule(pm, CFG.safety.self_collision_clearance_m)])
+    kp, kd = CFG.gain_arrays("stand")
+    bad = _arm_through_torso()
+    state = _state(bad)  # already there: no rate or torque clamp moves the target away
+    out, verdicts = layer.filter(state, JointCommand(bad, np.zeros(CFG.n), np.zeros(CFG.n), kp, kd), Mode.STAND)
+    v = next(v for v in verdicts if v.code == "self_collision")
+    assert v.level == Level.DAMP
+    assert set(v.joints) == {"torso_link", "left_shoulder_yaw_link"}
+    assert v.values["distance_m"] < CFG.safety.self_collision_clearance_m
+    assert np.all(out.kp == 0.0), "the colliding command is replaced by damping"
+
+
+def test_default_pose_and_walking_hold_pass(pm):
+    rule = SelfCollisionRule(pm, CFG.safety.self_collision_clearance_m)
+    kp, kd = CFG.gain_arrays("stand")
+    assert rule.check(_state(CFG.q_default), JointCommand(CFG.q_default.copy(), np.zeros(29), np.zeros(29), kp, kd),
+                      Mode.STAND) is None
+
+
+def test_stand_towards_a_colliding_pose_is_damped_in_the_run():
+    run = build_run(RunOptions(schedule="stand@0"))
+    stand = run.runtime.machine.controller(Mode.STAND)
+    stand.q_target[:] = _arm_through_torso()
+    stand._inp.target_position = stand.q_target.tolist()
+    pm = run.runtime.safety.model_rules[0].model
+    deepest = []
+
+    class Log:
+        def append(self, state, cmd, mode, **kw):
+            if cmd.kp.max() > 0:
+                deepest.append(pm.self_collision(cmd.q, -1.0).min_distance)
+
+        def event(self, t, kind, data):
+            pass
+
+    run.runtime.log = Log()
+    try:
+        run.runtime.run(3.0)
+    finally:
+        run.close()
+    assert run.runtime.machine.mode == Mode.DAMP
+    assert min(deepest) >= CFG.safety.self_collision_clearance_m, "no command beyond the clearance was sent"
+
+
+def test_balance_rule_flags_a_com_outside_the_feet_only_while_standing(pm):
+    rule = BalanceRule(pm, CFG.safety.support_margin_m)
+    upright = _state(CFG.q_default)
+    assert rule.margin(upright) > 0.02
+    a = 0.35  # pitched forward about y: the CoM projects ahead of the toes
+    leaning = _state(CFG.q_default, (math.cos(a / 2), 0.0, math.sin(a / 2), 0.0))
+    kp, kd = CFG.gain_arrays("stand")
+    cmd = JointCommand(CFG.q_default.copy(), np.zeros(29), np.zeros(29), kp, kd)
+    v = rule.check(leaning, cmd, Mode.STAND)
+    assert v is not None and v.code == "balance" and v.level == Level.DAMP and v.values["margin_m"] < 0
+    assert rule.check(leaning, cmd, Mode.RUN) is None
