@@ -73,6 +73,8 @@ class MujocoBridge:
         R = np.empty(9)
         mujoco.mju_quat2Mat(R, self._q_base_imu)
         self._R_imu_base = R.reshape(3, 3).T.copy()
+        self._imu_is_base = bool(np.allclose(self._q_base_imu, [1.0, 0.0, 0.0, 0.0], atol=1e-12))
+        self._all_active = bool(act.all())
         self._clock: Clock = _SimClock(self) if lockstep else WallClock()
         self._wall_offset: float | None = None
         self.lockstep = lockstep
@@ -112,20 +114,26 @@ class MujocoBridge:
                 self._wall_offset = self._clock.now() - self.sim_time
             self.step_until(self._clock.now() - self._wall_offset)
         d = self.data
-        n = self._n
-        q = np.zeros(n)
-        dq = np.zeros(n)
-        tau = np.zeros(n)
-        q[self._act] = d.qpos[self._qadr]
-        dq[self._act] = d.qvel[self._vadr]
-        tau[self._act] = d.actuator_force[self._aid]
+        if self._all_active:  # one gather per array instead of zeros + scatter
+            q = d.qpos.take(self._qadr)
+            dq = d.qvel.take(self._vadr)
+            tau = d.actuator_force.take(self._aid)
+        else:
+            q, dq, tau = np.zeros(self._n), np.zeros(self._n), np.zeros(self._n)
+            q[self._act] = d.qpos[self._qadr]
+            dq[self._act] = d.qvel[self._vadr]
+            tau[self._act] = d.actuator_force[self._aid]
         i = self.idx
         self._tick += 1
         # MuJoCo fills sensordata before integrating, so after mj_step it is one physics step old; orientation
         # and rate are taken from the integrated state instead (the IMU site is rigid on the base body)
-        quat = np.empty(4)
-        mujoco.mju_mulQuat(quat, d.qpos[3:7], self._q_base_imu)
-        gyro = self._R_imu_base @ d.qvel[3:6]
+        if self._imu_is_base:
+            quat = d.qpos[3:7].copy()
+            gyro = d.qvel[3:6].copy()
+        else:
+            quat = np.empty(4)
+            mujoco.mju_mulQuat(quat, d.qpos[3:7], self._q_base_imu)
+            gyro = self._R_imu_base @ d.qvel[3:6]
         return RobotState(
             t=self.sim_time,
             tick=self._tick,

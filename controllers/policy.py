@@ -76,7 +76,7 @@ class PolicyController:
         self._scale = np.broadcast_to(np.asarray(cfg.action.scale, dtype=np.float64), (cfg.n_action,)).copy()
         self._clip = cfg.action.clip
         q, kp, kd = policy_pose(robot, cfg)
-        self._cmd = JointCommand(q, np.zeros(robot.n), np.zeros(robot.n), kp, kd)
+        self._cmd = JointCommand.from_packed(np.stack([q, np.zeros(robot.n), np.zeros(robot.n), kp, kd]))
         # motors the policy does not drive move from where they are to their hold pose over engage_s, so
         # engaging never makes a step change (a classic source of violent motion on the real robot)
         self._other = np.setdiff1d(np.arange(robot.n), self._ids)

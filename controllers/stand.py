@@ -17,7 +17,7 @@ class StandController:
         self.q_target = np.asarray(q_target, dtype=np.float64).copy()
         self._kp = np.asarray(kp, dtype=np.float64).copy()
         self._kd = np.asarray(kd, dtype=np.float64).copy()
-        self._zeros = np.zeros(n)
+        self._n = n
         self._otg = Ruckig(n, dt)
         self._inp = InputParameter(n)
         self._out = OutputParameter(n)
@@ -29,8 +29,10 @@ class StandController:
         self._inp.target_acceleration = [0.0] * n
         self._inp.minimum_duration = limits.min_duration_s
         self._done = True
-        self._q = self.q_target.copy()
-        self._dq = np.zeros(n)
+        self._cmd = JointCommand.from_packed(np.zeros((5, n)))  # rows q, dq, tau, kp, kd
+        self._cmd.q[:] = self.q_target
+        self._cmd.kp[:] = self._kp
+        self._cmd.kd[:] = self._kd
 
     @property
     def done(self) -> bool:
@@ -40,8 +42,8 @@ class StandController:
     def reset(self, state: RobotState) -> None:
         # start from the measured pose at rest: feeding measured velocity back would make the plan chase noise
         self._inp.current_position = state.q.tolist()
-        self._inp.current_velocity = [0.0] * len(self._zeros)
-        self._inp.current_acceleration = [0.0] * len(self._zeros)
+        self._inp.current_velocity = [0.0] * self._n
+        self._inp.current_acceleration = [0.0] * self._n
         self._done = False
 
     def step(self, state: RobotState) -> JointCommand:
@@ -50,11 +52,11 @@ class StandController:
             if res not in (Result.Working, Result.Finished):
                 # never jump to the target on a planning failure: the loop turns this into damping
                 raise RuntimeError(f"stand: ruckig could not plan the move ({res.name})")
-            self._q[:] = self._out.new_position
-            self._dq[:] = self._out.new_velocity
+            self._cmd.q[:] = self._out.new_position
+            self._cmd.dq[:] = self._out.new_velocity
             self._out.pass_to_input(self._inp)
             if res == Result.Finished:
                 self._done = True
-                self._q[:] = self.q_target
-                self._dq[:] = 0.0
-        return JointCommand(self._q.copy(), self._dq.copy(), self._zeros.copy(), self._kp, self._kd)
+                self._cmd.q[:] = self.q_target
+                self._cmd.dq[:] = 0.0
+        return self._cmd.copy()

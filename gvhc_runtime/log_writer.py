@@ -1,13 +1,13 @@
 """MCAP log of every runtime tick, written by a separate process so the control loop stays fast.
 
 Why a process and a shared ring instead of a thread: the loop runs at 500 Hz on the robot and as fast
-as it can (~10k ticks/s) in lockstep simulation, on a 2-core computer. Encoding one tick to JSON costs
-~150 us of Python, so a thread would steal the GIL from the loop. Here the loop only copies each tick
-into a row of a shared-memory ring (one ``np.concatenate`` into a preallocated row, ~3 us) and, once
-per ``chunk_ticks`` rows, writes a 13-byte "slot ready" frame to the child's stdin. The child copies
-the slot out, hands it back (one byte on an ack pipe), turns each row into JSON messages and writes
-them to an MCAP file in small zstd chunks, flushed every ~0.5 s, so a killed process leaves a file
-that is readable up to its last complete chunk.
+as it can (~10-15k ticks/s) in lockstep simulation, on a 2-core computer; encoding in a thread would
+steal the GIL from the loop. Here the loop only copies each tick into a row of a shared-memory ring
+(one ``np.concatenate`` into a preallocated row, ~3 us) and, once per ``chunk_ticks`` rows, writes a
+13-byte "slot ready" frame to the child's stdin. The child copies the slot out, hands it back (one
+byte on an ack pipe), encodes the rows as protobuf messages and writes them to an MCAP file in small
+zstd chunks, flushed every ~0.5 s, so a killed process leaves a file that is readable up to its last
+complete chunk.
 
 Shared ring (a memfd, passed to the child with ``pass_fds``)::
 
@@ -25,25 +25,34 @@ When the parent dies, the child sees EOF on stdin, recovers the rows of the slot
 ``counts`` (a row is counted only after it has been copied in full) and still writes the MCAP summary
 and footer. Only if both processes die (process group killed) is the file left truncated.
 
-MCAP contents (JSON messages, ``jsonschema`` schemas, log_time = publish_time = t in ns, clamped to
-be non-decreasing; every per-tick message also carries ``tick`` for joining channels):
+MCAP contents (log_time = publish_time = t in ns, clamped to be non-decreasing; sequence = tick mod
+2^32; every per-tick message also carries ``tick`` for joining channels). The per-tick channels are
+protobuf (message encoding "protobuf", schema encoding "protobuf", schema data a serialized
+``google.protobuf.FileDescriptorSet`` with one proto3 file per channel, package ``gvhc.log``), which
+Foxglove decodes natively; field numbers in ``PROTO_CHANNELS``::
 
-    /state         t, tick, q, dq, tau_est, quat_wxyz, gyro, acc, remote (40 ints 0..255),
-                   motor_temp and motor_fault (ints) when the bridge reports them
-    /command       t, tick, q, dq, tau, kp, kd
-    /policy        t, tick, obs, action                 only on ticks where the policy ran
-    /timing        t, tick, lateness_s, compute_s, overrun
-    /mode          t, tick, mode, mode_name, safety_level   every tick
-    /ground_truth  t, tick, pos_w, quat_wxyz, lin_vel_b only when the simulator gives it
-    /events        t, kind, data
-    /summary       the run summary, once at close
+    /state         gvhc.log.State: t, tick, q, dq, tau_est, quat_wxyz, gyro, acc, remote (bytes, 40),
+                   motor_temp and motor_fault (sfixed64) when the bridge reports them,
+                   base_height_m (proto3 optional) when the bridge has a height estimate
+    /command       gvhc.log.Command: t, tick, q, dq, tau, kp, kd
+    /policy        gvhc.log.Policy: t, tick, obs, action         only on ticks where the policy ran
+    /timing        gvhc.log.Timing: t, tick, lateness_s, compute_s, overrun (bool)
+    /mode          gvhc.log.Mode: t, tick, mode (int32), mode_name, safety_level (int32)   every tick
+    /ground_truth  gvhc.log.GroundTruth: t, tick, pos_w, quat_wxyz, lin_vel_b   only from a simulator
+    /events        JSON (jsonschema) t, kind, data: rare, human-readable
+    /summary       JSON: the run summary, once at close
     metadata       one record per user entry, {"json": text}; "summary" {"json": text};
                    "gvhc_log" {format, version, n_motor, n_obs, n_action, remote_encoding}
 
-Floats are Python's repr (the shortest text that reads back to the same float64, so the round trip
-is exact). The files are strict JSON, for Foxglove: a NaN or infinite value is written as the string
-``"NaN"``, ``"Infinity"`` or ``"-Infinity"`` (``log_reader`` turns them back into floats; in event
-data and summaries they stay strings).
+t and every float are ``double`` (float64, exact; NaN and infinities are ordinary values), tick is
+``uint64`` (a NaN tick from a caller's bug is logged as 2^64 - 1, read back as -1), arrays are packed
+``repeated double``. The child does not use the protobuf runtime: it gathers each message's bytes
+for a whole slot at once from the rows (constant field keys and lengths + the rows' raw little-endian
+float64 bytes, one numpy ``take`` per channel), appends the tick varint and hands finished MCAP
+message records to the mcap writer's open chunk (``_McapSink._emit``). Fields are written in field
+number order except ``tick`` (and the int/string fields of /mode), which come last: any order is
+valid protobuf. JSON text (events, summary, metadata) is strict: a NaN or infinite value there is
+written as the string ``"NaN"``, ``"Infinity"`` or ``"-Infinity"``.
 """
 
 from __future__ import annotations
@@ -66,7 +75,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, NamedTuple
 
 import numpy as np
 
@@ -74,21 +83,22 @@ from gvhc_runtime.errors import LogFormatError
 from gvhc_runtime.records import REMOTE_BYTES, BasePose, JointCommand, Mode, RobotState
 
 FORMAT_NAME = "gvhc-log"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 1: every channel JSON (still read by log_reader); 2: per-tick channels protobuf
 RESERVED_METADATA = ("gvhc_log", "summary")
-REMOTE_ENCODING = "list of 40 ints 0..255 (the LowState wireless_remote bytes)"
+REMOTE_ENCODING = "protobuf bytes: the 40 LowState wireless_remote bytes"
+PROTO_PACKAGE = "gvhc.log"
 
 RING_CHUNKS = 32  # slots in the shared ring: 3200 ticks (6.4 s at 500 Hz) of slack for disk stalls
 MCAP_CHUNK_S = 0.5  # close an MCAP chunk after this much log time or wall time ...
-MCAP_CHUNK_BYTES = 4 << 20  # ... or this much uncompressed JSON: bounds what a kill can lose
+MCAP_CHUNK_BYTES = 4 << 20  # ... or this many uncompressed message bytes: bounds what a kill can lose
 _PIPE_BYTES = 1 << 20  # ask for a 1 MiB stdin pipe so bursts of events never block the loop
 _CHILD_EXIT_TIMEOUT_S = 120.0  # close() waits this long for the child to drain the ring
 
 # Scalar columns at the start of every row, in this order.
-SCALARS = ("t", "tick", "mode", "lateness_s", "compute_s", "overrun", "safety_level", "flags")
+SCALARS = ("t", "tick", "mode", "lateness_s", "compute_s", "overrun", "safety_level", "flags", "base_height_m")
 # Bits of the "flags" column: which optional inputs were given on that tick.
-F_POLICY, F_BASE, F_TEMP, F_FAULT = 1, 2, 4, 8
-_CHECKED = 16  # not a column bit: "the mandatory arrays have been checked" in McapLogWriter._validated
+F_POLICY, F_BASE, F_TEMP, F_FAULT, F_HEIGHT = 1, 2, 4, 8, 16
+_CHECKED = 32  # not a column bit: "the mandatory arrays have been checked" in McapLogWriter._validated
 _REMOTE_F64 = REMOTE_BYTES // 8  # the 40 remote bytes ride in 5 float64 columns, bit for bit
 
 _FRAME = struct.Struct("<cI")
@@ -130,6 +140,98 @@ class Layout:
     @property
     def width(self) -> int:
         return len(SCALARS) + sum(w for _, w in self.arrays)
+
+
+class ProtoField(NamedTuple):
+    """One field of a per-tick protobuf message (``PROTO_CHANNELS``)."""
+
+    number: int
+    name: str
+    type: str  # protobuf scalar type: "double", "uint64", "int32", "bool", "string", "bytes", "sfixed64"
+    repeated: bool = False  # packed repeated (proto3 default)
+    optional: bool = False  # proto3 ``optional``: has presence, written only on ticks that have it
+    column: str = ""  # the ``Layout`` column it is encoded from; "" = a per-row value (tick, /mode ints)
+    flag: int = 0  # written only on ticks whose row has this F_* bit
+
+
+def _vec(number: int, name: str, column: str, flag: int = 0) -> ProtoField:
+    return ProtoField(number, name, "double", repeated=True, column=column, flag=flag)
+
+
+_T = ProtoField(1, "t", "double", column="t")
+_TICK = ProtoField(2, "tick", "uint64")
+
+# topic -> (message name in PROTO_PACKAGE, fields). Field numbers are the file format: never reuse one.
+PROTO_CHANNELS: dict[str, tuple[str, tuple[ProtoField, ...]]] = {
+    "/state": ("State", (
+        _T, _TICK, _vec(3, "q", "q"), _vec(4, "dq", "dq"), _vec(5, "tau_est", "tau_est"),
+        _vec(6, "quat_wxyz", "quat_wxyz"), _vec(7, "gyro", "gyro"), _vec(8, "acc", "acc"),
+        ProtoField(9, "remote", "bytes", column="remote"),
+        _vec(10, "motor_temp", "motor_temp", F_TEMP),
+        ProtoField(11, "motor_fault", "sfixed64", repeated=True, column="motor_fault", flag=F_FAULT),
+        ProtoField(12, "base_height_m", "double", optional=True, column="base_height_m", flag=F_HEIGHT),
+    )),
+    "/command": ("Command", (
+        _T, _TICK, _vec(3, "q", "cmd_q"), _vec(4, "dq", "cmd_dq"), _vec(5, "tau", "cmd_tau"),
+        _vec(6, "kp", "cmd_kp"), _vec(7, "kd", "cmd_kd"),
+    )),
+    "/policy": ("Policy", (_T, _TICK, _vec(3, "obs", "obs"), _vec(4, "action", "action"))),
+    "/timing": ("Timing", (
+        _T, _TICK, ProtoField(3, "lateness_s", "double", column="lateness_s"),
+        ProtoField(4, "compute_s", "double", column="compute_s"),
+        ProtoField(5, "overrun", "bool", column="overrun"),
+    )),
+    "/mode": ("Mode", (
+        _T, _TICK, ProtoField(3, "mode", "int32"), ProtoField(4, "mode_name", "string"),
+        ProtoField(5, "safety_level", "int32"),
+    )),
+    "/ground_truth": ("GroundTruth", (
+        _T, _TICK, _vec(3, "pos_w", "base_pos_w"), _vec(4, "quat_wxyz", "base_quat_wxyz"),
+        _vec(5, "lin_vel_b", "base_lin_vel_b"),
+    )),
+}  # fmt: skip
+# Channels written only on ticks whose row has this F_* bit (the others: every tick).
+CHANNEL_FLAGS = {"/policy": F_POLICY, "/ground_truth": F_BASE}
+
+
+def proto_schema(topic: str) -> tuple[str, bytes]:
+    """(full message name, serialized FileDescriptorSet) of a per-tick channel: the MCAP schema."""
+    from google.protobuf import descriptor_pb2 as pb
+
+    name, fields = PROTO_CHANNELS[topic]
+    fdp = pb.FieldDescriptorProto
+    types = {"double": fdp.TYPE_DOUBLE, "uint64": fdp.TYPE_UINT64, "int32": fdp.TYPE_INT32,
+             "bool": fdp.TYPE_BOOL, "string": fdp.TYPE_STRING, "bytes": fdp.TYPE_BYTES,
+             "sfixed64": fdp.TYPE_SFIXED64}  # fmt: skip
+    file = pb.FileDescriptorProto(
+        name=f"{PROTO_PACKAGE.replace('.', '/')}/{name.lower()}.proto", package=PROTO_PACKAGE, syntax="proto3"
+    )
+    msg = file.message_type.add(name=name)
+    for f in fields:
+        field = msg.field.add(
+            name=f.name, number=f.number, type=types[f.type], json_name=_camel(f.name),
+            label=fdp.LABEL_REPEATED if f.repeated else fdp.LABEL_OPTIONAL,
+        )  # fmt: skip
+        if f.optional:  # proto3 `optional`: a synthetic oneof named "_<field>", after any real ones
+            field.proto3_optional = True
+            field.oneof_index = len(msg.oneof_decl)
+            msg.oneof_decl.add(name=f"_{f.name}")
+    return f"{PROTO_PACKAGE}.{name}", pb.FileDescriptorSet(file=[file]).SerializeToString()
+
+
+def _camel(name: str) -> str:
+    head, *rest = name.split("_")
+    return head + "".join(w.capitalize() for w in rest)
+
+
+def uvarint(value: int) -> bytes:
+    """Protobuf base-128 varint of an unsigned integer (< 2^64)."""
+    out = bytearray()
+    while value > 0x7F:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
 
 
 def _ring_bytes(layout: Layout, chunk_ticks: int, ring_chunks: int) -> tuple[int, int]:
@@ -191,8 +293,8 @@ class McapLogWriter:
 
     ``append`` costs a few microseconds in the calling thread. It blocks only when the child is more
     than ``RING_CHUNKS * chunk_ticks`` ticks behind (lockstep simulation faster than the child can
-    encode, ~4-5k ticks/s on a 2-core machine): then the loop runs at the child's pace rather than
-    dropping ticks. A dead child raises ``LogFormatError`` from the next call that talks to it.
+    encode, see bench/bench_log.py): then the loop runs at the child's pace rather than dropping
+    ticks. A dead child raises ``LogFormatError`` from the next call that talks to it.
     """
 
     def __init__(
@@ -332,16 +434,21 @@ class McapLogWriter:
             fault = self._nan_motor
         else:
             flags |= F_FAULT
+        height = state.base_height_m
+        if height is None:
+            height = math.nan
+        else:
+            flags |= F_HEIGHT
         if (flags | _CHECKED) & ~self._validated:  # shapes are checked once per kind of input
             self._validate(state, cmd, obs, action, base, flags)
         slot, row = self._slot, self._row
         idx = slot * self._chunk_ticks + row
         try:
-            # One C call fills the whole row (the scalars tuple becomes its first 8 columns); the remote
+            # One C call fills the whole row (the scalars tuple becomes its first 9 columns); the remote
             # pad is overwritten with the bytes below. Fewer numpy calls matter most with cold caches.
             np.concatenate(
                 (
-                    (state.t, state.tick, mode, lateness_s, compute_s, overrun, safety_level, flags),
+                    (state.t, state.tick, mode, lateness_s, compute_s, overrun, safety_level, flags, height),
                     state.q, state.dq, state.tau_est, state.quat_wxyz, state.gyro, state.acc,
                     self._remote_pad, temp, fault, cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd, obs, action,
                     base.pos_w, base.quat_wxyz, base.lin_vel_b,
@@ -352,7 +459,7 @@ class McapLogWriter:
             self._validate(state, cmd, obs, action, base, flags)  # raises naming the bad array, if one is
             raise LogFormatError(
                 f"log {self.path}: cannot log tick {state.tick!r}: t, tick, mode, lateness_s, compute_s, "
-                f"overrun and safety_level must be numbers ({e})"
+                f"overrun, safety_level and state.base_height_m must be numbers ({e})"
             ) from e
         at = self._rows_at + idx * self._row_bytes + self._remote_at
         try:

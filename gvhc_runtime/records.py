@@ -6,6 +6,7 @@ Quaternions are ``wxyz``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -76,6 +77,8 @@ class JointCommand:
     """Per-motor command: the motor driver computes kp (q - q_meas) + kd (dq - dq_meas) + tau.
 
     All (n,) in motor order: q [rad], dq [rad/s], tau feed-forward [N m], kp [N m/rad], kd [N m s/rad].
+    Commands made on the hot path are *packed*: the five arrays are rows of one (5, n) array ``packed``,
+    so copying or checking a command is one numpy call instead of five.
     """
 
     q: np.ndarray
@@ -83,24 +86,35 @@ class JointCommand:
     tau: np.ndarray
     kp: np.ndarray
     kd: np.ndarray
+    packed: np.ndarray | None = None
+
+    @classmethod
+    def from_packed(cls, data: np.ndarray) -> JointCommand:
+        """A command whose fields are views of ``data`` (5, n): rows q, dq, tau, kp, kd."""
+        return cls(data[0], data[1], data[2], data[3], data[4], data)
 
     @classmethod
     def zero_torque(cls, n: int) -> JointCommand:
         """PASSIVE: every gain and torque zero, the motors are limp."""
-        return cls(_zeros(n), _zeros(n), _zeros(n), _zeros(n), _zeros(n))
+        return cls.from_packed(np.zeros((5, n)))
 
     @classmethod
     def damping(cls, q_now: np.ndarray, kd: np.ndarray) -> JointCommand:
         """DAMP: no stiffness, only viscous damping towards zero velocity."""
-        n = q_now.shape[0]
+        data = np.zeros((5, q_now.shape[0]))
         # q is irrelevant at kp 0 but must be finite: 0 * NaN is NaN in a motor driver too
-        q = np.nan_to_num(q_now, nan=0.0, posinf=0.0, neginf=0.0)
-        return cls(q, _zeros(n), _zeros(n), _zeros(n), np.asarray(kd, dtype=np.float64).copy())
+        np.copyto(data[0], np.nan_to_num(q_now, nan=0.0, posinf=0.0, neginf=0.0))
+        data[4] = kd
+        return cls.from_packed(data)
 
     def copy(self) -> JointCommand:
-        return JointCommand(self.q.copy(), self.dq.copy(), self.tau.copy(), self.kp.copy(), self.kd.copy())
+        if self.packed is not None:
+            return JointCommand.from_packed(self.packed.copy())
+        return JointCommand.from_packed(np.stack([self.q, self.dq, self.tau, self.kp, self.kd]).astype(np.float64))
 
     def is_finite(self) -> bool:
+        if self.packed is not None:
+            return math.isfinite(float(self.packed.sum()))
         return bool(
             np.isfinite(self.q).all()
             and np.isfinite(self.dq).all()

@@ -15,7 +15,7 @@ import numpy as np
 from gvhc_runtime.records import JointCommand, Mode, RobotState
 from gvhc_runtime.robot_config import RobotConfig
 from safety.command_rules import JointLimitClamp, TargetRateLimit, TorqueClamp, VelocityClamp
-from safety.state_rules import FallDetector, StateSanity, Watchdog, all_finite, tilt_angle
+from safety.state_rules import FallDetector, StateSanity, Watchdog, tilt_angle
 from safety.verdict import Level, Verdict
 
 __all__ = ["SafetyLayer", "tilt_angle"]
@@ -80,7 +80,7 @@ class SafetyLayer:
     def filter(self, state: RobotState, cmd: JointCommand, mode: Mode = Mode.RUN) -> tuple[JointCommand, list[Verdict]]:
         """The command that may be sent (a new object), and what was changed."""
         bad = None
-        if not all_finite(cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd):
+        if not cmd.is_finite():
             bad = Verdict(Level.DAMP, "nan_command", "controller produced NaN or inf")
         elif cmd.kp.min() < 0.0 or cmd.kd.min() < 0.0:
             bad = Verdict(Level.DAMP, "negative_gain", "controller produced a negative kp or kd")

@@ -49,10 +49,15 @@ class BalanceRule:
     """While standing, the CoM's ground projection stays ``margin_m`` inside the support polygon of the
     feet in contact, from the measured joints and the IMU's orientation."""
 
-    def __init__(self, model: PinModel, margin_m: float, foot_tol_m: float = 0.02) -> None:
+    def __init__(self, model: PinModel, margin_m: float, foot_tol_m: float = 0.02, every: int = 5) -> None:
         self.model = model
         self.margin_m = margin_m
         self.foot_tol_m = foot_tol_m
+        # balance changes at the rate the body moves, not the tick rate: evaluated every `every` ticks
+        # (10 ms at 500 Hz), the verdict held in between. One evaluation costs ~60-120 us.
+        self.every = every
+        self._k = 0
+        self._last: Verdict | None = None
 
     def margin(self, state: RobotState) -> float:
         m = self.model
@@ -63,9 +68,15 @@ class BalanceRule:
 
     def check(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Verdict | None:
         if mode != Mode.STAND:
+            self._k = 0
             return None
+        k, self._k = self._k, self._k + 1
+        if k % self.every:
+            return self._last
         margin = self.margin(state)
         if margin >= self.margin_m:
+            self._last = None
             return None
-        return Verdict(Level.DAMP, "balance", f"CoM projection {margin * 100:+.1f} cm from the support polygon edge "
+        self._last = Verdict(Level.DAMP, "balance", f"CoM projection {margin * 100:+.1f} cm from the support polygon edge "
                        f"(minimum {self.margin_m * 100:+.1f} cm)", (), {"margin_m": margin})
+        return self._last

@@ -47,21 +47,24 @@ class StateSanity:
         self._tmax = s.max_motor_temp_c
 
     def check(self, st: RobotState) -> Verdict | None:
-        if not all_finite(st.q, st.dq, st.quat_wxyz, st.gyro, st.acc):
+        # one pass for NaN/inf and one for the joint limits: this runs every tick
+        if not math.isfinite(float(st.q.sum()) + float(st.dq.sum()) + float(st.quat_wxyz.sum())
+                             + float(st.gyro.sum()) + float(st.acc.sum())):
             bad = ~np.isfinite(st.q) | ~np.isfinite(st.dq)
             return Verdict(Level.DAMP, "nan_state", "state holds NaN or inf", joint_names(self.cfg, bad))
-        norm = math.sqrt(float(st.quat_wxyz @ st.quat_wxyz))
+        w, x, y, z = st.quat_wxyz.tolist()
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
         if abs(norm - 1.0) > self._quat_tol:
             return Verdict(Level.DAMP, "quat_norm", f"IMU quaternion norm {norm:.3f} is not 1",
                            values={"norm": norm})
-        over = np.maximum(self._lo - st.q, st.q - self._hi)
-        if over.max() > 0.0:
+        if (st.q < self._lo).any() or (st.q > self._hi).any():
+            over = np.maximum(self._lo - st.q, st.q - self._hi)
             m = over > 0.0
             return Verdict(Level.DAMP, "joint_reading", f"measured joint beyond its limit by more than the hard "
                            f"margin, by up to {float(over[m].max()):.3f} rad", joint_names(self.cfg, m),
                            {"max_excess_rad": float(over[m].max())})
-        fast = np.abs(st.dq) > self._vmax
-        if fast.any():
+        if (np.abs(st.dq) > self._vmax).any():
+            fast = np.abs(st.dq) > self._vmax
             return Verdict(Level.DAMP, "joint_velocity", f"joint velocity {float(np.abs(st.dq[fast]).max()):.1f} "
                            f"rad/s beyond the limit", joint_names(self.cfg, fast),
                            {"max_rad_s": float(np.abs(st.dq[fast]).max())})
