@@ -1,19 +1,24 @@
-"""Cost of logging a tick: ``McapLogWriter.append`` in the loop's thread, and the writer child's pace.
+"""Cost of logging a tick: ``McapLogWriter.append`` in the loop's thread, the writer child's pace,
+the file size and the reader's speed.
 
-    .venv/bin/python bench/bench_log.py [--ticks 20000] [--rate-hz 500] [--out DIR]
+    .venv/bin/python bench/bench_log.py [--ticks 50000] [--rate-hz 500] [--pool 4096] [--out DIR]
 
-Two runs of the same ticks (G1 sizes, full-precision random floats = the child's worst case, policy
-every 10th tick, ground truth on):
+Two runs of the same ticks (G1 sizes, policy every 10th tick, ground truth, motor temperatures and
+faults on). The ticks cycle through --pool distinct ones of full-precision random floats: with the
+default 4096 (more than one MCAP chunk of 0.5 s holds) zstd finds no repeats, the child's worst case
+and the largest file; real joint data compresses better.
   * burst: append as fast as possible (lockstep simulation). Once the shared ring is full the loop
-    waits for the child, so wall time until close() = the child's pace: that gives messages/s.
+    waits for the child, so wall time until close() = the child's pace: that gives ticks/s. Then
+    ``read_log`` reads the file back.
   * paced: append at --rate-hz with sleeps between ticks, as on the robot: the p50/p99 here are the
-    hot-path cost the control loop sees.
+    hot-path cost the control loop sees (64 distinct ticks: their arrays stay in cache).
 Prints figures; not a test.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -21,22 +26,25 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
+from gvhc_runtime.log_reader import read_log
 from gvhc_runtime.log_writer import McapLogWriter
 from gvhc_runtime.records import BasePose, JointCommand, Mode, RobotState
 
 N_MOTOR, N_OBS, N_ACTION = 29, 47, 12
-POOL = 64  # distinct random ticks, cycled: generating data must not be part of the timing
+PACED_POOL = 64  # the paced run's ticks stay in cache, as a state the bridge has just written does
 
 
 Tick = tuple[RobotState, JointCommand, np.ndarray, np.ndarray, BasePose]
 
 
-def _pool(rng: np.random.Generator) -> list[Tick]:
+def _pool(rng: np.random.Generator, size: int) -> list[Tick]:
+    """size distinct random ticks, cycled: generating data must not be part of the timing."""
+
     def r(n: int) -> np.ndarray:
         return rng.standard_normal(n)
 
     out = []
-    for _ in range(POOL):
+    for _ in range(size):
         st = RobotState(
             t=0.0, tick=0, q=r(N_MOTOR), dq=r(N_MOTOR), tau_est=r(N_MOTOR), quat_wxyz=r(4), gyro=r(3),
             acc=r(3), remote=rng.bytes(40), motor_temp=rng.uniform(20, 60, N_MOTOR),
@@ -47,16 +55,17 @@ def _pool(rng: np.random.Generator) -> list[Tick]:
     return out
 
 
-def run(path: Path, ticks: int, rate_hz: float | None) -> dict[str, float]:
-    pool = _pool(np.random.default_rng(0))
+def run(path: Path, ticks: int, rate_hz: float | None, pool_size: int) -> dict[str, float]:
+    pool = _pool(np.random.default_rng(0), pool_size)
     lat = np.empty(ticks, dtype=np.int64)
     dt = 1.0 / rate_hz if rate_hz else 0.0
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t_open = time.perf_counter()
     w = McapLogWriter(path, n_motor=N_MOTOR, n_obs=N_OBS, n_action=N_ACTION, metadata={"run_args": "{}"})
     open_s = time.perf_counter() - t_open
     start = time.perf_counter()
     for k in range(ticks):
-        st, cmd, obs, action, base = pool[k % POOL]
+        st, cmd, obs, action, base = pool[k % pool_size]
         st.t, st.tick = k * 0.002, k
         policy = k % 10 == 0
         a = time.perf_counter_ns()
@@ -68,11 +77,16 @@ def run(path: Path, ticks: int, rate_hz: float | None) -> dict[str, float]:
     loop_s = time.perf_counter() - start
     w.close({"ticks": ticks})
     total_s = time.perf_counter() - start
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # close() has reaped the writer child
+    child_cpu_s = cpu1.ru_utime - cpu0.ru_utime + cpu1.ru_stime - cpu0.ru_stime
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics is not None
     messages = summary.statistics.message_count
     early = lat[: min(ticks, 3000)]  # the ring (3200 ticks) cannot have filled yet: no waits in here
+    # In a burst the loop fills the ring while the child is still starting (imports, ~0.1 s) and then
+    # waits for it once: without that wait the figure is the child's steady pace.
+    startup_s = float(lat[: min(ticks, 4000)].max()) / 1e9 if not rate_hz else 0.0
     return {
         "early_p50_us": float(np.percentile(early, 50)) / 1e3,
         "early_p99_us": float(np.percentile(early, 99)) / 1e3,
@@ -85,19 +99,21 @@ def run(path: Path, ticks: int, rate_hz: float | None) -> dict[str, float]:
         "messages": messages,
         "msgs_per_s": messages / total_s,
         "ticks_per_s": ticks / total_s,
+        "steady_ticks_per_s": ticks / (total_s - startup_s),
+        "child_cpu_us": child_cpu_s / ticks * 1e6,
         "mb": path.stat().st_size / 1e6,
     }
 
 
-def baseline(ticks: int, rate_hz: float) -> tuple[float, float]:
+def baseline(ticks: int, rate_hz: float, pool_size: int) -> tuple[float, float]:
     """p50/p99 [us] of one bare np.concatenate of the same arrays, paced like the paced run: what the
     machine charges for any numpy call right after a sleep (cold caches), for comparison."""
-    pool = _pool(np.random.default_rng(0))
+    pool = _pool(np.random.default_rng(0), pool_size)
     out = np.empty(N_MOTOR * 10 + N_OBS + N_ACTION + 20)
     lat = np.empty(ticks, dtype=np.int64)
     start = time.perf_counter()
     for k in range(ticks):
-        st, cmd, obs, action, base = pool[k % POOL]
+        st, cmd, obs, action, base = pool[k % pool_size]
         a = time.perf_counter_ns()
         parts = (st.q, st.dq, st.tau_est, st.quat_wxyz, st.gyro, st.acc, st.motor_temp, st.motor_fault,
                  cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd, obs, action, base.pos_w, base.quat_wxyz,
@@ -110,17 +126,22 @@ def baseline(ticks: int, rate_hz: float) -> tuple[float, float]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ticks", type=int, default=20000)
+    p.add_argument("--ticks", type=int, default=50000)
     p.add_argument("--rate-hz", type=float, default=500.0, help="pace of the paced run")
     p.add_argument("--paced-ticks", type=int, default=0, help="ticks of the paced run (default: 5 s worth)")
+    p.add_argument("--pool", type=int, default=4096, help="distinct ticks cycled (4096: none twice a chunk)")
     p.add_argument("--out", type=Path, default=None, help="directory for the .mcap files (default: temp)")
     a = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         out = a.out or Path(tmp)
-        burst = run(out / "burst.mcap", a.ticks, None)
+        burst = run(out / "burst.mcap", a.ticks, None, a.pool)
+        t0 = time.perf_counter()
+        n_read = len(read_log(out / "burst.mcap").state["tick"])
+        read_s = time.perf_counter() - t0
+        assert n_read == a.ticks, n_read
         paced_ticks = a.paced_ticks or int(5 * a.rate_hz)
-        paced = run(out / "paced.mcap", paced_ticks, a.rate_hz)
-    base50, base99 = baseline(paced_ticks, a.rate_hz)
+        paced = run(out / "paced.mcap", paced_ticks, a.rate_hz, PACED_POOL)
+    base50, base99 = baseline(paced_ticks, a.rate_hz, PACED_POOL)
     print(f"burst, {a.ticks} ticks as fast as possible (lockstep simulation):")
     print(f"  append    p50 {burst['p50_us']:.1f} us  p99 {burst['p99_us']:.1f} us  "
           f"max {burst['max_us']:.0f} us  (p99/max include waits for the child once the ring is full)")
@@ -128,8 +149,13 @@ def main() -> None:
           f"p99 {burst['early_p99_us']:.1f} us")  # fmt: skip
     print(f"  loop {burst['loop_s']:.2f} s, until close() returned {burst['total_s']:.2f} s, writer start "
           f"{burst['open_ms']:.1f} ms")  # fmt: skip
-    print(f"  child     {burst['msgs_per_s']:.0f} messages/s = {burst['ticks_per_s']:.0f} ticks/s "
-          f"({burst['messages']} messages, {burst['mb']:.1f} MB zstd)")  # fmt: skip
+    print(f"  child     {burst['ticks_per_s']:.0f} ticks/s = {burst['msgs_per_s']:.0f} messages/s "
+          f"({burst['messages']} messages, {burst['mb']:.1f} MB zstd = "
+          f"{burst['mb'] * 1e6 / a.ticks:.0f} bytes/tick); {burst['steady_ticks_per_s']:.0f} ticks/s "
+          "without its start-up")  # fmt: skip
+    print(f"  child CPU {burst['child_cpu_us']:.1f} us/tick (user + system, start-up included; what it costs "
+          "when the machine is busy with other work)")  # fmt: skip
+    print(f"  read_log  {read_s:.2f} s = {a.ticks / read_s:.0f} ticks/s")
     print(f"paced, {paced_ticks} ticks at {a.rate_hz:.0f} Hz (robot):")
     print(f"  append    p50 {paced['p50_us']:.1f} us  p99 {paced['p99_us']:.1f} us  "
           f"max {paced['max_us']:.0f} us")

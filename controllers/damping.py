@@ -19,13 +19,20 @@ class PassiveController:
 
 
 class DampingController:
-    """kp 0, kd per motor [N m s/rad], no feed-forward: the joints slow down and the robot sinks softly."""
+    """kp 0, kd per motor [N m s/rad], no feed-forward: the joints slow down and the robot sinks softly.
 
-    def __init__(self, kd: np.ndarray) -> None:
+    q (irrelevant at kp 0) is the measured pose clipped into [q_lo, q_hi], so that the safety layer's
+    joint-limit clamp has nothing to report about a command that moves nothing."""
+
+    def __init__(self, kd: np.ndarray, q_lo: np.ndarray, q_hi: np.ndarray) -> None:
         self._kd = np.asarray(kd, dtype=np.float64).copy()
+        self._lo = np.asarray(q_lo, dtype=np.float64)
+        self._hi = np.asarray(q_hi, dtype=np.float64)
 
     def reset(self, state: RobotState) -> None:
         pass
 
     def step(self, state: RobotState) -> JointCommand:
-        return JointCommand.damping(state.q, self._kd)
+        cmd = JointCommand.damping(state.q, self._kd)
+        np.clip(cmd.q, self._lo, self._hi, out=cmd.q)
+        return cmd

@@ -127,7 +127,7 @@ class ScheduledOperator:
         self._items = list(schedule)
         self._next = 0
 
-    def poll(self, t: float, machine: ModeMachine) -> None:
+    def poll(self, t: float, machine: ModeMachine, state: RobotState | None = None) -> None:
         while self._next < len(self._items) and self._items[self._next][0] <= t + 1e-9:
             at, mode = self._items[self._next]
             machine.request(mode, f"schedule {mode.name.lower()}@{at:g}")

@@ -25,13 +25,19 @@ def _process_start() -> float:
 def cmd_run(a: argparse.Namespace) -> int:
     import resource
 
-    from gvhc_runtime.wiring import RunOptions, build_run, parse_command
+    from gvhc_runtime.wiring import RunOptions, WireOptions, build_run, parse_command
 
+    wire = WireOptions(domain=a.domain, interface=a.interface, zenoh_mode=a.zenoh_mode, listen=tuple(a.listen or ()),
+                       connect=tuple(a.connect or ()), arm=a.arm, observe=a.observe, shadow=a.shadow,
+                       check_crc=not a.no_crc_check, sim_ground_truth=a.sim_ground_truth)
+    if a.bridge in ("dds", "zenoh") and a.lockstep:
+        raise GvhcError(f"--lockstep needs the in-process simulator; --bridge {a.bridge} runs on the wall clock")
     opts = RunOptions(
         robot=a.robot, bridge=a.bridge, policy=a.policy, policy_config=a.policy_config,
         command=parse_command(a.command), duration_s=a.duration, lockstep=a.lockstep, tick_dt=1.0 / a.rate,
         physics_dt=a.physics_dt, pd_model=a.pd_model, initial_pose=a.initial_pose, schedule=a.schedule,
-        log=a.log, status=a.status if a.status is not None else sys.stderr.isatty(),
+        log=a.log, status=a.status if a.status is not None else sys.stderr.isatty(), wire=wire,
+        operator=a.operator,
     )
     if a.log is not None and not a.log.parent.is_dir():
         raise GvhcError(f"--log {a.log}: directory {a.log.parent} does not exist")
@@ -59,6 +65,31 @@ def cmd_run(a: argparse.Namespace) -> int:
 
 def _fmt(v: object) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def _wire_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--domain", type=int, default=0, help="DDS domain id (the robot uses 0)")
+    p.add_argument("--interface", default="lo", help="DDS network interface (default lo: unicast discovery)")
+    p.add_argument("--zenoh-mode", choices=["peer", "client"], default="peer")
+    p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to")
+
+
+def cmd_sim_server(a: argparse.Namespace) -> int:
+    from bridges.transport import open_transport
+    from bridges.virtual_g1 import ScriptedRemote, parse_remote_script, serve
+    from gvhc_runtime.robot_config import load_robot_config
+
+    robot = load_robot_config(a.robot)
+    remote = ScriptedRemote(parse_remote_script(a.remote))
+    tr = open_transport(a.transport, domain=a.domain, interface=a.interface, zenoh_mode=a.zenoh_mode,
+                        listen=tuple(a.listen or ()), connect=tuple(a.connect or ()))
+    print(f"virtual G1 ({robot.name}) serving rt/lowstate over {a.transport}", file=sys.stderr, flush=True)
+    st = serve(robot, tr, duration_s=a.duration, mode_machine=a.mode_machine, cmd_timeout_s=a.cmd_timeout,
+               remote=remote, initial_pose=a.initial_pose, status_path=a.status_json)
+    print(f"virtual G1: {st.ticks} ticks, {st.commands_applied} commands applied, {st.dropped_bad_crc} bad CRC, "
+          f"{st.dropped_mode_machine} wrong mode_machine, {st.timeouts} timeouts", file=sys.stderr)
+    return 0
 
 
 def cmd_import_torchscript(a: argparse.Namespace) -> int:
@@ -94,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run the fixed-rate runtime against a bridge")
     r.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
-    r.add_argument("--bridge", default="mujoco", help="mujoco (in-process simulation)")
+    r.add_argument("--bridge", default="mujoco", choices=["mujoco", "dds", "zenoh"],
+                   help="mujoco (in-process simulation), dds (the G1's own protocol), zenoh (same bytes)")
     r.add_argument("--policy", type=Path, help="ONNX policy")
     r.add_argument("--policy-config", type=Path, help="policy YAML (default: the ONNX file's own metadata)")
     r.add_argument("--command", action="append", help="velocity command, e.g. vx=0.5 (repeatable: vy=, wz=)")
@@ -106,11 +138,31 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--initial-pose", choices=["default", "zero"], default="default")
     r.add_argument("--schedule", default=None, help="scripted modes, e.g. stand@0,run@2 (default: stand@0, "
                    "and run@2 when a policy is given)")
+    r.add_argument("--operator", choices=["schedule", "remote"], default="schedule",
+                   help="who drives the modes: --schedule, or the G1 remote (Start, A, Select; sticks)")
+    _wire_args(r)
+    r.add_argument("--arm", action="store_true", help="dds/zenoh: confirm that commands may be published")
+    r.add_argument("--observe", action="store_true", help="dds/zenoh: subscribe and log, never publish")
+    r.add_argument("--shadow", action="store_true", help="dds/zenoh: compute and log commands, publish nothing")
+    r.add_argument("--no-crc-check", action="store_true", help="accept states with a bad CRC")
+    r.add_argument("--sim-ground-truth", action="store_true", help="read the virtual G1's ground truth")
     r.add_argument("--log", type=Path, help="MCAP log file to write")
     r.add_argument("--summary-json", type=Path, help="write the run summary here")
     r.add_argument("--status", dest="status", action="store_true", default=None, help="live status line")
     r.add_argument("--no-status", dest="status", action="store_false")
     r.set_defaults(func=cmd_run)
+
+    sv = sub.add_parser("sim-server", help="the virtual G1: MuJoCo behind the real wire protocol")
+    sv.add_argument("--robot", default="g1_29dof")
+    sv.add_argument("--transport", choices=["dds", "zenoh"], default="dds")
+    _wire_args(sv)
+    sv.add_argument("--mode-machine", type=int, default=None, help="report and require this (default: config)")
+    sv.add_argument("--cmd-timeout", type=float, default=0.1, help="zero torque after this long without commands [s]")
+    sv.add_argument("--remote", default="", help="scripted remote, e.g. start@1,a@4,ly=0.6@5,select@20")
+    sv.add_argument("--initial-pose", choices=["default", "zero"], default="default")
+    sv.add_argument("--duration", type=float, default=None, help="seconds to serve (default: until SIGTERM)")
+    sv.add_argument("--status-json", type=Path, help="write counters here (updated every 50 ms)")
+    sv.set_defaults(func=cmd_sim_server)
 
     pol = sub.add_parser("policy", help="policy tools").add_subparsers(dest="policy_cmd", required=True)
     it = pol.add_parser("import-torchscript", help="convert a legged_gym TorchScript LSTM policy to ONNX")

@@ -7,10 +7,12 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.reader import SeekingReader
-from mcap.records import Message, Metadata
+import numpy as np
 
-from gvhc_runtime.log_reader import MCAP_MAGIC, RecordStream
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Message, Metadata, Schema
+
+from gvhc_runtime.log_reader import MCAP_MAGIC, ChunkMessages, RecordStream, decode_messages
 from gvhc_runtime.log_writer import RESERVED_METADATA
 
 
@@ -23,6 +25,8 @@ class _Info:
     last_ns: int = 0
     first_state: bytes | None = None
     last_state: bytes | None = None
+    state_channel: Channel | None = None
+    state_schema: Schema | None = None
     summary_blob: bytes | None = None
     meta: dict[str, dict[str, str]] = field(default_factory=dict)
 
@@ -49,7 +53,8 @@ def _from_summary_section(path: Path) -> _Info | None:
                 info.first_ns, info.last_ns = stats.message_start_time, stats.message_end_time
             info.meta = {m.name: m.metadata for m in reader.iter_metadata()}
             if info.counts.get("/state"):
-                info.first_state = next(reader.iter_messages(topics=["/state"]))[2].data
+                info.state_schema, info.state_channel, first = next(reader.iter_messages(topics=["/state"]))
+                info.first_state = first.data
                 info.last_state = next(reader.iter_messages(topics=["/state"], reverse=True))[2].data
             if info.counts.get("/summary"):
                 info.summary_blob = next(reader.iter_messages(topics=["/summary"], reverse=True))[2].data
@@ -60,24 +65,47 @@ def _from_summary_section(path: Path) -> _Info | None:
 
 def _from_stream(path: Path) -> _Info:
     """Any file, also a truncated one: count every record in file order."""
-    stream = RecordStream(path)
+    stream = RecordStream(path, chunk_messages=True)
     info = _Info(truncated=False)
     counts = info.counts
     for rec in stream.records():
-        if isinstance(rec, Message):
-            topic = stream.topics.get(rec.channel_id, f"<channel {rec.channel_id}>")
-            counts[topic] = counts.get(topic, 0) + 1
-            info.first_ns = rec.log_time if info.first_ns is None else min(info.first_ns, rec.log_time)
-            info.last_ns = max(info.last_ns, rec.log_time)
-            if topic == "/state":
-                info.first_state = info.first_state or rec.data
-                info.last_state = rec.data
-            elif topic == "/summary":
-                info.summary_blob = rec.data
+        if isinstance(rec, ChunkMessages):
+            messages = zip(rec.channel_ids, rec.log_times, rec.data, strict=True)
+        elif isinstance(rec, Message):  # outside any chunk (not what the writer makes)
+            messages = zip((rec.channel_id,), (rec.log_time,), (rec.data,), strict=True)
         elif isinstance(rec, Metadata):
             info.meta[rec.name] = rec.metadata
+            continue
+        else:
+            continue
+        for cid, ns, data in messages:
+            topic = stream.topics.get(cid, f"<channel {cid}>")
+            counts[topic] = counts.get(topic, 0) + 1
+            info.first_ns = ns if info.first_ns is None else min(info.first_ns, ns)
+            info.last_ns = max(info.last_ns, ns)
+            if topic == "/state":
+                if info.first_state is None:
+                    info.first_state = data
+                    info.state_channel = stream.channels.get(cid)
+                    if info.state_channel is not None:
+                        info.state_schema = stream.schemas.get(info.state_channel.schema_id)
+                info.last_state = data
+            elif topic == "/summary":
+                info.summary_blob = data
     info.truncated, info.damage = stream.truncated, stream.damage
     return info
+
+
+def _ticks(info: _Info, first: bytes | None, last: bytes | None) -> tuple[int, int] | None:
+    """The tick of the first and the last /state message, if they can be decoded."""
+    if first is None or last is None or info.state_channel is None:
+        return None
+    try:
+        got, _ = decode_messages([first, last], info.state_channel, info.state_schema)
+        t0, t1 = got["tick"].astype(np.int64).tolist()  # uint64 on the wire: 2^64 - 1 (a NaN tick) is -1
+    except (KeyError, ValueError, TypeError):
+        return None
+    return t0, t1
 
 
 def format_log_info(path: str | Path) -> str:
@@ -116,9 +144,9 @@ def format_log_info(path: str | Path) -> str:
         span = f"log time {first_ns / 1e9:.3f} .. {last_ns / 1e9:.3f} s"
         lines.append(f"duration:  {(last_ns - first_ns) / 1e9:.3f} s ({span})")
     n_ticks = counts.get("/state", 0)
-    if first_state is not None and last_state is not None:
-        t0, t1 = json.loads(first_state)["tick"], json.loads(last_state)["tick"]
-        lines.append(f"ticks:     {n_ticks} (tick {t0} .. {t1})")
+    ticks = _ticks(info, first_state, last_state)
+    if ticks is not None:
+        lines.append(f"ticks:     {n_ticks} (tick {ticks[0]} .. {ticks[1]})")
     else:
         lines.append(f"ticks:     {n_ticks}")
     lines.append("channels:")

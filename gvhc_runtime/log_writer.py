@@ -49,7 +49,8 @@ t and every float are ``double`` (float64, exact; NaN and infinities are ordinar
 ``repeated double``. The child does not use the protobuf runtime: it gathers each message's bytes
 for a whole slot at once from the rows (constant field keys and lengths + the rows' raw little-endian
 float64 bytes, one numpy ``take`` per channel), appends the tick varint and hands finished MCAP
-message records to the mcap writer's open chunk (``_McapSink._emit``). Fields are written in field
+message records to the mcap writer's open chunk (``_McapSink._emit``); chunks are zstd level 1
+(``MCAP_ZSTD_LEVEL``), which costs the child less than the encoding. Fields are written in field
 number order except ``tick`` (and the int/string fields of /mode), which come last: any order is
 valid protobuf. JSON text (events, summary, metadata) is strict: a NaN or infinite value there is
 written as the string ``"NaN"``, ``"Infinity"`` or ``"-Infinity"``.
@@ -58,6 +59,7 @@ written as the string ``"NaN"``, ``"Infinity"`` or ``"-Infinity"``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import enum
 import fcntl
@@ -65,13 +67,14 @@ import json
 import math
 import mmap
 import os
-import re
 import signal
 import struct
 import subprocess
 import sys
 import tempfile
 import time
+import types
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -91,11 +94,16 @@ PROTO_PACKAGE = "gvhc.log"
 RING_CHUNKS = 32  # slots in the shared ring: 3200 ticks (6.4 s at 500 Hz) of slack for disk stalls
 MCAP_CHUNK_S = 0.5  # close an MCAP chunk after this much log time or wall time ...
 MCAP_CHUNK_BYTES = 4 << 20  # ... or this many uncompressed message bytes: bounds what a kill can lose
+# zstd level of the MCAP chunks. mcap's Writer uses level 3, ~230 MB/s on float64 tick data (~12 us a
+# tick, half the child's time); level 1 is 2.5x as fast for a file 1 % larger.
+MCAP_ZSTD_LEVEL = 1
 _PIPE_BYTES = 1 << 20  # ask for a 1 MiB stdin pipe so bursts of events never block the loop
 _CHILD_EXIT_TIMEOUT_S = 120.0  # close() waits this long for the child to drain the ring
 
 # Scalar columns at the start of every row, in this order.
-SCALARS = ("t", "tick", "mode", "lateness_s", "compute_s", "overrun", "safety_level", "flags", "base_height_m")
+SCALARS = (
+    "t", "tick", "mode", "lateness_s", "compute_s", "overrun", "safety_level", "flags", "base_height_m"
+)  # fmt: skip
 # Bits of the "flags" column: which optional inputs were given on that tick.
 F_POLICY, F_BASE, F_TEMP, F_FAULT, F_HEIGHT = 1, 2, 4, 8, 16
 _CHECKED = 32  # not a column bit: "the mandatory arrays have been checked" in McapLogWriter._validated
@@ -661,84 +669,209 @@ def _anonymous_fd() -> int:
 # ====================================================================== child process
 
 _MAX_NS = (1 << 64) - 1
-_NON_FINITE = re.compile(r"-?Infinity|NaN")  # as Python's json writes them; no GVHC string contains them
+_U64 = (1 << 64) - 1
 _MODE_NAMES = {m.value: m.name for m in Mode}
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # MCAP message record: opcode, length, channel, sequence, 2 times
+_OP_MESSAGE = 0x05
+_MSG_FIXED = _MSG_HEAD.size - 9  # record length = this + len(data)
+_TICK_KEY = bytes([_TICK.number << 3])  # varint field
 
 
-def _schema(fields: dict[str, Any], title: str) -> bytes:
-    """JSON schema of an object whose properties are all required-or-optional numbers/arrays."""
+def _json_schema(fields: dict[str, Any], title: str) -> bytes:
     return to_json({"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title,
                     "type": "object", "properties": fields}).encode()  # fmt: skip
 
 
-def _num() -> dict[str, str]:
-    return {"type": "number"}
+JSON_SCHEMAS = {
+    "/events": ("gvhc.Event", _json_schema(
+        {"t": {"type": "number"}, "kind": {"type": "string"}, "data": {"type": "object"}},
+        "Rare runtime event")),
+    "/summary": ("gvhc.Summary", _json_schema({}, "Run summary")),
+}  # fmt: skip
 
 
-def _int() -> dict[str, str]:
-    return {"type": "integer"}
+def _key(number: int, wire_type: int) -> bytes:
+    return uvarint(number << 3 | wire_type)
 
 
-def _vec(n: int, item: str = "number") -> dict[str, Any]:
-    return {"type": "array", "items": {"type": item}, "minItems": n, "maxItems": n}
+class _Encoder:
+    """Hand-written protobuf encoder of tick rows, a whole slot at a time.
+
+    Each row is laid out as one byte row of ``ext``: the row's float64 bytes, then bytes derived from
+    it (motor_fault as int64, overrun as 0/1), then a pool of every constant a message holds (field
+    keys and length prefixes). The fixed-size part of a channel's message is then one index array
+    into ``ext`` (per combination of the optional fields present), and the messages of a slot are one
+    ``np.take``; only the varint fields (tick, and the ints of /mode) are added per row.
+    """
+
+    def __init__(self, layout: Layout) -> None:
+        cols = layout.cols
+        self._cols = cols
+        self._fault = cols["motor_fault"]
+        w8 = layout.width * 8
+        self._fault_at = w8  # int64 motor_fault
+        self._overrun_at = w8 + 8 * layout.n_motor  # 1 byte
+        self._pool_at = self._overrun_at + 1
+        pool = bytearray()
+        # topic -> [(field, constant prefix span in ext, source span in ext)] of its fixed-size fields
+        self._segments: dict[str, list[tuple[ProtoField, tuple[int, int], tuple[int, int]]]] = {}
+        self._masks: dict[str, int] = {}
+        for topic, (_, fields) in PROTO_CHANNELS.items():
+            segs = []
+            for f in fields:
+                if not f.column:  # tick, mode, mode_name, safety_level: per-row varints, see write_rows
+                    continue
+                if f.column == "motor_fault":
+                    src, nbytes = self._fault_at, 8 * layout.n_motor
+                elif f.column == "overrun":
+                    src, nbytes = self._overrun_at, 1
+                elif f.column == "remote":
+                    src, nbytes = cols["remote"].start * 8, REMOTE_BYTES
+                else:
+                    c = cols[f.column]
+                    src, nbytes = c.start * 8, (c.stop - c.start) * 8
+                if f.type == "bool":
+                    prefix = _key(f.number, 0)
+                elif f.repeated or f.type == "bytes":
+                    prefix = _key(f.number, 2) + uvarint(nbytes)
+                else:
+                    assert f.type == "double" and nbytes == 8, f
+                    prefix = _key(f.number, 1)
+                segs.append((f, (self._pool_at + len(pool), len(prefix)), (src, nbytes)))
+                pool += prefix
+            self._segments[topic] = segs
+            self._masks[topic] = CHANNEL_FLAGS.get(topic, 0) | sum({f.flag for f in fields})
+        self._pool = np.frombuffer(bytes(pool), np.uint8)
+        self.width = self._pool_at + len(pool)
+        self._index: dict[tuple[str, int], np.ndarray] = {}
+
+    def _index_of(self, topic: str, flags: int) -> np.ndarray:
+        """Byte indices into ``ext`` of the fixed part of a ``topic`` message, for rows with ``flags``."""
+        key = (topic, flags)
+        idx = self._index.get(key)
+        if idx is None:
+            parts = [
+                np.arange(at, at + n)
+                for f, prefix, src in self._segments[topic]
+                if not f.flag or flags & f.flag
+                for at, n in (prefix, src)
+            ]
+            idx = self._index[key] = np.concatenate(parts) if parts else np.zeros(0, np.intp)
+        return idx
+
+    def ext(self, rows: np.ndarray, flags: np.ndarray) -> np.ndarray:
+        """(n, width) uint8: the bytes every message of these rows is gathered from."""
+        n = len(rows)
+        ext = np.empty((n, self.width), np.uint8)
+        ext[:, : self._fault_at] = np.ascontiguousarray(rows).view(np.uint8)
+        if (flags & F_FAULT).any():
+            fault = np.nan_to_num(rows[:, self._fault], nan=0.0)
+            fault = np.clip(fault, -9.2e18, 9.2e18).astype("<i8")
+            ext[:, self._fault_at : self._overrun_at] = fault.view(np.uint8)
+        else:
+            ext[:, self._fault_at : self._overrun_at] = 0
+        ext[:, self._overrun_at] = rows[:, self._cols["overrun"].start] != 0  # NaN counts as an overrun
+        ext[:, self._pool_at :] = self._pool
+        return ext
+
+    def fixed(self, topic: str, ext: np.ndarray, flags: np.ndarray) -> list[bytes | None]:
+        """Per row, the fixed-size part of its ``topic`` message (None on rows without the channel)."""
+        n = len(ext)
+        mask = self._masks[topic]
+        need = CHANNEL_FLAGS.get(topic, 0)
+        keys = flags & mask
+        first = int(keys[0])
+        if (keys == first).all():  # the usual case: every row of the slot has the same optional inputs
+            groups = [(first, None)]
+        else:
+            groups = [(int(k), np.flatnonzero(keys == k)) for k in np.unique(keys)]
+        out: list[bytes | None] = [None] * n
+        for k, sel in groups:
+            if need and not k & need:
+                continue
+            idx = self._index_of(topic, k)
+            size = len(idx)
+            block = np.take(ext if sel is None else ext[sel], idx, axis=1)
+            buf = block.tobytes()
+            parts = [buf[at : at + size] for at in range(0, len(buf), size)] if size else [b""] * len(block)
+            if sel is None:
+                out = parts  # type: ignore[assignment]
+            else:
+                for i, part in zip(sel.tolist(), parts, strict=True):
+                    out[i] = part
+        return out
 
 
-def channel_schemas(layout: Layout) -> dict[str, tuple[str, bytes]]:
-    """topic -> (schema name, JSON schema) of every channel a GVHC log can hold."""
-    n = layout.n_motor
-    head = {"t": _num(), "tick": _int()}
-    return {
-        "/state": ("gvhc.State", _schema({
-            **head, "q": _vec(n), "dq": _vec(n), "tau_est": _vec(n), "quat_wxyz": _vec(4), "gyro": _vec(3),
-            "acc": _vec(3), "remote": _vec(REMOTE_BYTES, "integer"), "motor_temp": _vec(n),
-            "motor_fault": _vec(n, "integer")}, "Robot state, SI units, motor order")),
-        "/command": ("gvhc.Command", _schema({
-            **head, "q": _vec(n), "dq": _vec(n), "tau": _vec(n), "kp": _vec(n), "kd": _vec(n)},
-            "Joint command sent to the motors")),
-        "/policy": ("gvhc.Policy", _schema({
-            **head, "obs": _vec(layout.n_obs), "action": _vec(layout.n_action)}, "Policy input and output")),
-        "/timing": ("gvhc.Timing", _schema({
-            **head, "lateness_s": _num(), "compute_s": _num(), "overrun": {"type": "boolean"}},
-            "Loop timing")),
-        "/mode": ("gvhc.Mode", _schema({
-            **head, "mode": _int(), "mode_name": {"type": "string"}, "safety_level": _int()},
-            "Runtime mode")),
-        "/ground_truth": ("gvhc.GroundTruth", _schema({
-            **head, "pos_w": _vec(3), "quat_wxyz": _vec(4), "lin_vel_b": _vec(3)}, "Simulator pelvis pose")),
-        "/events": ("gvhc.Event", _schema({
-            "t": _num(), "kind": {"type": "string"}, "data": {"type": "object"}}, "Rare runtime event")),
-        "/summary": ("gvhc.Summary", _schema({}, "Run summary")),
-    }  # fmt: skip
+def _fast_writer_internals(w: Any) -> tuple[Any, Any, Any, type] | None:
+    """(statistics, chunk builder, maybe-finalize, message index class) of an mcap ``Writer``, or None
+    if this mcap version does not have them: then every message goes through ``Writer.add_message``
+    (correct, ~5 us a message).
+
+    ``add_message`` builds a ``Message`` object and seeks in a BytesIO twice per message, which alone
+    would cap the child near 40k messages/s; ``_McapSink._emit`` instead writes a slot's records in
+    one go and keeps the same books (tests check that both ways give byte-identical files)."""
+    try:
+        stats = w._Writer__statistics
+        cb = w._Writer__chunk_builder
+        finalize = w._Writer__maybe_finalize_chunk
+        ok = (
+            cb is not None
+            and isinstance(cb.message_indices, dict)
+            and all(hasattr(cb, a) for a in ("num_messages", "message_start_time", "message_end_time"))
+            and hasattr(cb.record_writer, "count")
+            and hasattr(cb.record_writer, "write")
+            and all(hasattr(stats, a) for a in ("message_count", "message_start_time", "message_end_time"))
+            and isinstance(stats.channel_message_counts, dict)
+        )
+    except AttributeError:
+        return None
+    return (stats, cb, finalize, _message_index_class()) if ok else None
 
 
-def _columns_of(layout: Layout, *names: str) -> np.ndarray:
-    """Column indices (int array) of the named fields of a row."""
-    cols = layout.cols
-    return np.concatenate([np.arange(layout.width)[cols[n]] for n in names])
+def _message_index_class() -> type:
+    """``mcap.records.MessageIndex`` whose ``write`` packs its entries with one numpy call instead of
+    two ``struct.pack`` calls each (the same bytes): written once per channel per chunk, it cost the
+    child ~10 us a tick."""
+    from mcap.opcode import Opcode
+    from mcap.records import MessageIndex
+
+    class FastMessageIndex(MessageIndex):
+        def write(self, stream: Any) -> None:
+            stream.start_record(Opcode.MESSAGE_INDEX)
+            stream.write2(self.channel_id)
+            stream.write4(len(self.records) * 16)
+            stream.write(np.array(self.records, dtype="<u8").tobytes())
+            stream.finish_record()
+
+    return FastMessageIndex
 
 
 class _McapSink:
     """Turns tick rows and events into MCAP messages; closes a chunk every ~MCAP_CHUNK_S."""
 
-    def __init__(self, out: BinaryIO, layout: Layout, metadata: dict[str, str]) -> None:
+    def __init__(
+        self,
+        out: BinaryIO,
+        layout: Layout,
+        metadata: dict[str, str],
+        *,
+        fast: bool = True,
+        zstd_level: int | None = MCAP_ZSTD_LEVEL,
+    ) -> None:
         from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
         self._out = out
         self._layout = layout
-        self._cols = c = layout.cols
-        self._schemas = channel_schemas(layout)
-        # Float columns written on every tick, and per optional input (flag bit) the ones it adds.
-        self._always = _columns_of(
-            layout, "t", "lateness_s", "compute_s", "q", "dq", "tau_est", "quat_wxyz", "gyro", "acc",
-            "cmd_q", "cmd_dq", "cmd_tau", "cmd_kp", "cmd_kd",
-        )  # fmt: skip
-        self._optional = [
-            (F_TEMP, _columns_of(layout, "motor_temp")),
-            (F_POLICY, _columns_of(layout, "obs", "action")),
-            (F_BASE, _columns_of(layout, "base_pos_w", "base_quat_wxyz", "base_lin_vel_b")),
-        ]
+        self._cols = layout.cols
+        self._enc = _Encoder(layout)
         # chunk_size is only a backstop: maybe_flush closes chunks sooner, by time.
         self._w = Writer(out, chunk_size=2 * MCAP_CHUNK_BYTES, compression=CompressionType.ZSTD)
+        self._fast = _fast_writer_internals(self._w) if fast else None
+        self._zstd: Any = None
+        if zstd_level is not None:
+            import zstandard
+
+            self._zstd = types.SimpleNamespace(compress=zstandard.ZstdCompressor(level=zstd_level).compress)
         self._w.start(profile="", library=f"{FORMAT_NAME}/{FORMAT_VERSION}; {LIBRARY_IDENTIFIER}")
         self._w.add_metadata("gvhc_log", {
             "format": FORMAT_NAME, "version": str(FORMAT_VERSION), "n_motor": str(layout.n_motor),
@@ -748,7 +881,7 @@ class _McapSink:
             self._w.add_metadata(name, {"json": text})
         self._w.flush()  # header and metadata are on disk before the first tick
         self._channels: dict[str, int] = {}
-        self._enc = json.JSONEncoder(separators=(",", ":"), default=_json_default).encode
+        self._mode_tails: dict[tuple[int, int], bytes] = {}
         self._last_ns = 0
         self._event_seq = 0
         self._pending = 0  # messages in the open MCAP chunk
@@ -761,9 +894,14 @@ class _McapSink:
         """Channel id, registered on first use so a log has no empty /policy or /ground_truth channel."""
         cid = self._channels.get(topic)
         if cid is None:
-            name, schema = self._schemas[topic]
-            sid = self._w.register_schema(name=name, encoding="jsonschema", data=schema)
-            cid = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            if topic in PROTO_CHANNELS:
+                name, schema = proto_schema(topic)
+                sid = self._w.register_schema(name=name, encoding="protobuf", data=schema)
+                cid = self._w.register_channel(topic=topic, message_encoding="protobuf", schema_id=sid)
+            else:
+                name, schema = JSON_SCHEMAS[topic]
+                sid = self._w.register_schema(name=name, encoding="jsonschema", data=schema)
+                cid = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             self._channels[topic] = cid
         return cid
 
@@ -780,78 +918,150 @@ class _McapSink:
         self._last_ns = ns
         return ns
 
-    def _put(self, cid: int, ns: int, msg: dict[str, Any], seq: int, fix: bool = False) -> None:
-        """Add one message; ``fix``: the message may hold NaN/Infinity, quote them (strict JSON)."""
-        text = self._enc(msg)
-        if fix:
-            text = _NON_FINITE.sub(r'"\g<0>"', text)
-        data = text.encode()
-        if not self._pending:
-            self._chunk_first_ns = ns
-        self._w.add_message(channel_id=cid, log_time=ns, data=data, publish_time=ns, sequence=seq)
-        self._pending += 1
-        self._pending_bytes += len(data)
-        self.messages += 1
+    def _ns_many(self, t: np.ndarray) -> list[int]:
+        """``_ns`` of every element of t, in order (the same rounding: half to even)."""
+        f = np.rint(t * 1e9)
+        ok = np.isfinite(f) & (f >= 0)  # NaN, infinite, negative: the previous time (as in _ns)
+        big = ok & (f >= 2.0**64)
+        ns = np.zeros(len(f), np.uint64)
+        small = ok & ~big
+        ns[small] = f[small].astype(np.uint64)
+        ns[big] = _MAX_NS
+        ns = np.maximum.accumulate(np.concatenate((np.array([self._last_ns], np.uint64), ns)))[1:]
+        out = ns.tolist()
+        if out:
+            self._last_ns = out[-1]
+        return out
+
+    def _mode_tail(self, mode: int, safety_level: int) -> bytes:
+        """The varint and string fields of a /mode message (few distinct values: cached)."""
+        key = (mode, safety_level)
+        tail = self._mode_tails.get(key)
+        if tail is None:
+            name = _MODE_NAMES.get(mode, str(mode)).encode()
+            tail = self._mode_tails[key] = (
+                b"\x18" + uvarint(mode & _U64) + b"\x22" + uvarint(len(name)) + name
+                + b"\x28" + uvarint(safety_level & _U64)
+            )  # fmt: skip
+        return tail
 
     def write_rows(self, rows: np.ndarray) -> None:
-        """rows: (n, layout.width) float64 tick rows -> the per-tick channels."""
-        c = self._cols
-        ro = c["remote"].start * 8
-        remote = rows.view(np.uint8)[:, ro : ro + REMOTE_BYTES].tolist()
-        flags_col = np.nan_to_num(rows[:, c["flags"].start]).astype(np.int64)
-        any_flags = int(np.bitwise_or.reduce(flags_col)) if len(flags_col) else 0
-        faults: list[list[int]] | None = None
-        if any_flags & F_FAULT:
-            faults = np.nan_to_num(rows[:, c["motor_fault"]], nan=0.0).astype(np.int64).tolist()
-        # Rows whose logged floats are all finite take the fast path; the others get NaN/Infinity quoted.
-        finite = np.isfinite(rows)
-        ok = finite[:, self._always].all(axis=1)
-        for flag, cols in self._optional:
-            ok &= finite[:, cols].all(axis=1) | ((flags_col & flag) == 0)
-        fix_rows = (~ok).tolist()
-        # Slices and channel ids as locals: this loop is the child's whole workload.
-        sq, sdq, stau, squat, sgyro, sacc = (c[k] for k in ("q", "dq", "tau_est", "quat_wxyz", "gyro", "acc"))
-        stemp = c["motor_temp"]
-        cq, cdq, ctau, ckp, ckd = (c[k] for k in ("cmd_q", "cmd_dq", "cmd_tau", "cmd_kp", "cmd_kd"))
-        sobs, sact = c["obs"], c["action"]
-        bpos, bquat, bvel = (c[k] for k in ("base_pos_w", "base_quat_wxyz", "base_lin_vel_b"))
-        ch_state, ch_cmd, ch_timing, ch_mode = map(self._cid, ("/state", "/command", "/timing", "/mode"))
-        put, mode_names = self._put, _MODE_NAMES
+        """rows: (n, layout.width) float64 tick rows -> the per-tick channels, in tick order."""
+        if not len(rows):
+            return
+        c, enc = self._cols, self._enc
+        flags = np.nan_to_num(rows[:, c["flags"].start]).astype(np.int64)
+        ext = enc.ext(rows, flags)
         # Integer columns converted in one go (and a NaN from a caller's bug cannot kill the writer).
         int_cols = rows[:, [c["tick"].start, c["mode"].start, c["safety_level"].start]]
-        ints = np.nan_to_num(int_cols, nan=-1.0, posinf=-1.0, neginf=-1.0).astype(np.int64).tolist()
-        flags_list = flags_col.tolist()
-        for i, r in enumerate(rows.tolist()):
-            t = r[0]
-            tick, mode, safety_level = ints[i]
-            flags = flags_list[i]
-            ns = self._ns(t)
-            seq = tick & 0xFFFFFFFF
-            fix = fix_rows[i]
-            st = {"t": t, "tick": tick, "q": r[sq], "dq": r[sdq], "tau_est": r[stau], "quat_wxyz": r[squat],
-                  "gyro": r[sgyro], "acc": r[sacc], "remote": remote[i]}  # fmt: skip
-            if flags & F_TEMP:
-                st["motor_temp"] = r[stemp]
-            if flags & F_FAULT and faults is not None:
-                st["motor_fault"] = faults[i]
-            put(ch_state, ns, st, seq, fix)
-            put(ch_cmd, ns, {"t": t, "tick": tick, "q": r[cq], "dq": r[cdq], "tau": r[ctau], "kp": r[ckp],
-                             "kd": r[ckd]}, seq, fix)  # fmt: skip
-            if flags & F_POLICY:
-                policy = {"t": t, "tick": tick, "obs": r[sobs], "action": r[sact]}
-                put(self._cid("/policy"), ns, policy, seq, fix)
-            put(ch_timing, ns, {"t": t, "tick": tick, "lateness_s": r[3], "compute_s": r[4],
-                                "overrun": bool(r[5])}, seq, fix)  # fmt: skip
-            mode_name = mode_names.get(mode, str(mode))
-            put(ch_mode, ns, {"t": t, "tick": tick, "mode": mode, "mode_name": mode_name,
-                              "safety_level": safety_level}, seq, fix)  # fmt: skip
-            if flags & F_BASE:
-                truth = {"t": t, "tick": tick, "pos_w": r[bpos], "quat_wxyz": r[bquat], "lin_vel_b": r[bvel]}
-                put(self._cid("/ground_truth"), ns, truth, seq, fix)
+        ints = np.nan_to_num(int_cols, nan=-1.0, posinf=-1.0, neginf=-1.0).astype(np.int64)
+        ticks = (ints[:, 0].astype(np.uint64)).tolist()
+        seqs = (ints[:, 0] & 0xFFFFFFFF).tolist()
+        modes, levels = ints[:, 1].tolist(), ints[:, 2].tolist()
+        times = self._ns_many(rows[:, c["t"].start])
+        state, command, timing, mode = (enc.fixed(t, ext, flags) for t in ("/state", "/command", "/timing",
+                                                                             "/mode"))  # fmt: skip
+        ch_state, ch_cmd, ch_timing, ch_mode = map(self._cid, ("/state", "/command", "/timing", "/mode"))
+        any_flags = int(np.bitwise_or.reduce(flags))
+        policy = enc.fixed("/policy", ext, flags) if any_flags & F_POLICY else None
+        truth = enc.fixed("/ground_truth", ext, flags) if any_flags & F_BASE else None
+        ch_policy = self._cid("/policy") if policy is not None else 0
+        ch_truth = self._cid("/ground_truth") if truth is not None else 0
+        mode_tail = self._mode_tail
+        msgs: list[tuple[int, int, int, bytes]] = []
+        put = msgs.append
+        for i, ns in enumerate(times):
+            seq = seqs[i]
+            tick = _TICK_KEY + uvarint(ticks[i])
+            put((ch_state, ns, seq, state[i] + tick))  # type: ignore[operator]
+            put((ch_cmd, ns, seq, command[i] + tick))  # type: ignore[operator]
+            if policy is not None and (p := policy[i]) is not None:
+                put((ch_policy, ns, seq, p + tick))
+            put((ch_timing, ns, seq, timing[i] + tick))  # type: ignore[operator]
+            put((ch_mode, ns, seq, mode[i] + tick + mode_tail(modes[i], levels[i])))  # type: ignore[operator]
+            if truth is not None and (g := truth[i]) is not None:
+                put((ch_truth, ns, seq, g + tick))
+        self._emit(msgs)
 
-    def write_event(self, event: dict[str, Any]) -> None:
+    def _emit(self, msgs: list[tuple[int, int, int, bytes]]) -> None:
+        """Add messages (channel id, log time = publish time [ns], sequence, data) to the open chunk."""
+        if not msgs:
+            return
+        if not self._pending:
+            self._chunk_first_ns = msgs[0][1]
+        nbytes = 0
+        if self._fast is None:
+            add = self._w.add_message
+            for cid, ns, seq, data in msgs:
+                add(channel_id=cid, log_time=ns, data=data, publish_time=ns, sequence=seq)
+                nbytes += len(data)
+        else:
+            stats, cb, maybe_finalize, message_index = self._fast
+            rw = cb.record_writer
+            offset = rw.count
+            indices = cb.message_indices
+            lists: dict[int, list[tuple[int, int]]] = {}
+            start_len: dict[int, int] = {}
+            parts: list[bytes] = []
+            add, pack = parts.append, _MSG_HEAD.pack
+            for cid, ns, seq, data in msgs:
+                recs = lists.get(cid)
+                if recs is None:
+                    index = indices.get(cid)
+                    if index is None:
+                        index = indices[cid] = message_index(channel_id=cid, records=[])
+                    recs = lists[cid] = index.records
+                    start_len[cid] = len(recs)
+                recs.append((ns, offset))
+                size = len(data)
+                add(pack(_OP_MESSAGE, _MSG_FIXED + size, cid, seq, ns, ns))
+                add(data)
+                offset += _MSG_HEAD.size + size
+                nbytes += size
+            rw.write(b"".join(parts))
+            first, last, n = msgs[0][1], msgs[-1][1], len(msgs)  # times are non-decreasing (_ns)
+            cb.message_start_time = first if cb.num_messages == 0 else min(cb.message_start_time, first)
+            cb.message_end_time = max(cb.message_end_time, last)
+            cb.num_messages += n
+            if stats.message_count == 0:
+                stats.message_start_time = first
+            else:
+                stats.message_start_time = min(first, stats.message_start_time)
+            stats.message_end_time = max(last, stats.message_end_time)
+            counts = stats.channel_message_counts
+            for cid, recs in lists.items():
+                counts[cid] = counts.get(cid, 0) + len(recs) - start_len[cid]
+            stats.message_count += n
+            maybe_finalize()  # the chunk_size backstop, as add_message does
+        self._pending += len(msgs)
+        self._pending_bytes += nbytes
+        self.messages += len(msgs)
+
+    def write_event(self, payload: bytes) -> None:
+        """payload: the JSON event as the parent encoded it (written as is)."""
         self._event_seq += 1
-        self._put(self._cid("/events"), self._ns(event["t"]), event, self._event_seq)
+        t = json.loads(payload)["t"]
+        self._emit([(self._cid("/events"), self._ns(t if isinstance(t, float) else math.nan), self._event_seq,
+                     payload)])  # fmt: skip
+
+    @contextlib.contextmanager
+    def _zstd_level(self) -> Iterator[None]:
+        """Let the mcap writer compress the chunks it closes meanwhile at ``MCAP_ZSTD_LEVEL``.
+
+        ``Writer`` calls ``zstandard.compress(data)`` (level 3) through its module's ``zstandard``
+        name and has no option for the level; for the span of a flush that name is our compressor.
+        (Single-threaded: nothing else in the process writes MCAP meanwhile.) A chunk the writer
+        closes by itself (the ``chunk_size`` backstop) gets level 3: as readable, just slower."""
+        module = sys.modules.get("mcap.writer")
+        real = getattr(module, "zstandard", None)
+        if self._zstd is None or real is None or not hasattr(real, "compress"):
+            yield
+            return
+        module.zstandard = self._zstd  # type: ignore[union-attr]
+        try:
+            yield
+        finally:
+            module.zstandard = real  # type: ignore[union-attr]
 
     def maybe_flush(self, idle: bool = False) -> None:
         """Close the open MCAP chunk when it spans MCAP_CHUNK_S (log or wall time) or is large."""
@@ -864,20 +1074,27 @@ class _McapSink:
             or self._last_ns - self._chunk_first_ns >= MCAP_CHUNK_S * 1e9
             or time.monotonic() - self._chunk_wall >= MCAP_CHUNK_S
         ):
-            self._w.flush()  # finishes the chunk and pushes it to the OS: a kill keeps it
+            with self._zstd_level():
+                self._w.flush()  # finishes the chunk and pushes it to the OS: a kill keeps it
             self._pending = self._pending_bytes = 0
             self._chunk_wall = time.monotonic()
 
-    def finish(self, summary: Any) -> None:
-        """Write the summary (if the parent sent one), the MCAP summary section and footer; fsync."""
+    def finish(self, summary: bytes | None) -> None:
+        """Write the summary (JSON text from the parent, if it sent one), the MCAP summary section and
+        footer; fsync."""
         if summary is not None:
-            text = to_json(summary)
-            self._put(self._cid("/summary"), self._last_ns, summary, 1)
-            self._w.flush()  # file order: the last chunk (with /summary), then the summary metadata
-            self._w.add_metadata("summary", {"json": text})
-        self._w.finish()
+            self._emit([(self._cid("/summary"), self._last_ns, 1, summary)])
+            with self._zstd_level():
+                self._w.flush()  # file order: the last chunk (with /summary), then the summary metadata
+            self._w.add_metadata("summary", {"json": summary.decode()})
+        with self._zstd_level():
+            self._w.finish()
         self._out.flush()
-        os.fsync(self._out.fileno())
+        try:
+            fd = self._out.fileno()
+        except (AttributeError, OSError):  # io.UnsupportedOperation is an OSError: not a file (tests)
+            return
+        os.fsync(fd)
 
 
 class _FrameReader:
@@ -938,7 +1155,7 @@ def _child_main(argv: list[str]) -> int:
         metadata = json.loads(first[1])["metadata"]
     sink = _McapSink(out, layout, metadata)
     next_slot = 0
-    summary: Any = None
+    summary: bytes | None = None
     closed = False
     on_idle = lambda: sink.maybe_flush(idle=True)  # noqa: E731
     try:
@@ -956,9 +1173,9 @@ def _child_main(argv: list[str]) -> int:
                 next_slot = (slot + 1) % a.ring_chunks
                 sink.write_rows(rows)
             elif kind == b"E":
-                sink.write_event(json.loads(payload))
+                sink.write_event(payload)
             elif kind == b"S":
-                summary = json.loads(payload)
+                summary = payload if json.loads(payload) is not None else None
                 closed = True
             sink.maybe_flush()
         if not closed:

@@ -47,7 +47,9 @@ class Machine(Protocol):
 
 
 class Operator(Protocol):
-    def poll(self, t: float, machine: Machine) -> None: ...
+    """Operator input (schedule, remote, keyboard, topic): polled once per tick with the fresh state."""
+
+    def poll(self, t: float, machine: Machine, state: RobotState | None = None) -> None: ...
 
 
 class PolicyTap(Protocol):
@@ -166,6 +168,7 @@ class Runtime:
         fall_tilt_rad: float = 1.0,
         lost_state_s: float = 0.5,
         status: bool = False,
+        monitors: list | None = None,
     ) -> None:
         self.bridge = bridge
         self.machine = machine
@@ -181,6 +184,9 @@ class Runtime:
         # commanding blind until the duration runs out
         self.lost_state_s = lost_state_s
         self.exit_reason = "duration"
+        # slow checks of the bridge (e.g. another rt/lowcmd publisher): fn(t) -> alert dict or None
+        self.monitors = list(monitors or [])
+        self.alerts: list[dict] = []
         self._last_state: RobotState | None = None
         self._last_cmd: JointCommand | None = None
         self.stats = LoopStats(0)
@@ -200,7 +206,7 @@ class Runtime:
             if v.level >= DAMP_LEVEL:
                 m.force(Mode.ESTOP if v.level >= ESTOP_LEVEL else Mode.DAMP, f"safety: {v.code}")
         for op in self.operators:
-            op.poll(t_run, m)
+            op.poll(t_run, m, state)
         try:
             cmd = m.step(state)
         except Exception as e:  # the stop path must not fail: any controller error becomes damping
@@ -304,6 +310,11 @@ class Runtime:
                 st.ticks = i
                 if i % gc_every == 0:
                     gc.collect(0)
+                    for mon in self.monitors:
+                        alert = mon(state.t)
+                        if alert is not None:
+                            self.alerts.append(alert)
+                            self._event(state.t, "alert", alert)
                 # a deadline already missed by a whole period is skipped, not run late in a burst
                 behind = clock.now() - (t_start + k * period)
                 if behind > period:
@@ -380,6 +391,7 @@ class Runtime:
             "run_time_s": float(run.sum() * self.tick_dt),
             "final_mode": Mode(int(st.mode[n - 1])).name if n else None,
             "exit_reason": self.exit_reason,
+            "alerts": len(self.alerts),
             "safety_events": int(self._tracker.onsets),
             "safety_ticks_by_code": dict(self._tracker.ticks_by_code),
             "tick_compute_us_p50": _pct_us(comp, 50),

@@ -7,7 +7,7 @@ the tests build runs through it, so a run in a test is the run a user gets.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +36,25 @@ class RunOptions:
     schedule: str = "stand@0,run@2"
     log: Path | None = None
     status: bool = False
-    extra: dict = field(default_factory=dict)
+    wire: WireOptions | None = None  # for --bridge dds / zenoh
+    operator: str = "schedule"  # schedule | remote
+
+
+@dataclass(slots=True)
+class WireOptions:
+    """How to reach a G1 (real or virtual) over its low-level protocol."""
+
+    domain: int = 0
+    interface: str = "lo"
+    zenoh_mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    arm: bool = False  # explicit confirmation to publish commands
+    observe: bool = False  # subscribe and log only; controllers idle
+    shadow: bool = False  # run everything, publish nothing
+    check_crc: bool = True
+    sim_ground_truth: bool = False  # the virtual G1 publishes its ground truth for evaluation
+    preflight_s: float = 0.5
 
 
 def parse_command(items: list[str] | str | None) -> tuple[float, float, float]:
@@ -84,9 +102,37 @@ def load_policy(robot: RobotConfig, path: Path, config: Path | None) -> OnnxPoli
     return policy
 
 
+def _make_bridge(robot: RobotConfig, opts: RunOptions):
+    if opts.bridge == "mujoco":
+        from bridges.mujoco_bridge import MujocoBridge
+        from bridges.mujoco_model import SimOptions
+
+        return MujocoBridge(robot, SimOptions(dt=opts.physics_dt, pd_model=opts.pd_model),  # type: ignore[arg-type]
+                            lockstep=opts.lockstep, initial_pose=opts.initial_pose)  # type: ignore[arg-type]
+    if opts.bridge in ("dds", "zenoh"):
+        from bridges.g1_bridge import G1Bridge
+        from bridges.transport import open_transport
+
+        w = opts.wire or WireOptions()
+        if not (w.arm or w.observe or w.shadow):
+            raise ConfigError(f"--bridge {opts.bridge}: commanding a robot needs an explicit --arm "
+                              f"(or --observe / --shadow, which publish nothing)")
+        tr = open_transport(opts.bridge, domain=w.domain, interface=w.interface, zenoh_mode=w.zenoh_mode,  # type: ignore[arg-type]
+                            listen=w.listen, connect=w.connect)
+        return G1Bridge(robot, tr, publish=w.arm and not (w.observe or w.shadow), check_crc=w.check_crc,
+                        sim_ground_truth=w.sim_ground_truth)
+    raise ConfigError(f"--bridge {opts.bridge!r}: valid bridges: mujoco, dds, zenoh")
+
+
+def _foreign_publisher_monitor(bridge):
+    def check(t: float) -> dict | None:
+        n = bridge.foreign_publishers_seen()
+        return {"code": "foreign_lowcmd", "message": f"{n} rt/lowcmd samples from another publisher"} if n else None
+
+    return check
+
+
 def build_run(opts: RunOptions) -> Run:
-    from bridges.mujoco_bridge import MujocoBridge
-    from bridges.mujoco_model import SimOptions
     from controllers.damping import DampingController, PassiveController
     from controllers.modes import ModeMachine, ScheduledOperator, parse_schedule
     from controllers.policy import PolicyController, stand_pose
@@ -98,39 +144,64 @@ def build_run(opts: RunOptions) -> Run:
     robot = load_robot_config(opts.robot)
     schedule = parse_schedule(opts.schedule)
     policy = load_policy(robot, opts.policy, opts.policy_config) if opts.policy else None
-    if any(m == Mode.RUN for _, m in schedule) and policy is None:
+    if opts.operator not in ("schedule", "remote"):
+        raise ConfigError(f"--operator {opts.operator!r}: expected 'schedule' or 'remote'")
+    if opts.operator == "schedule" and any(m == Mode.RUN for _, m in schedule) and policy is None:
         raise ConfigError("--schedule asks for run but no --policy was given")
-    if opts.bridge != "mujoco":
-        raise ConfigError(f"--bridge {opts.bridge!r}: valid bridges here: mujoco")
-    bridge = MujocoBridge(robot, SimOptions(dt=opts.physics_dt, pd_model=opts.pd_model),  # type: ignore[arg-type]
-                          lockstep=opts.lockstep, initial_pose=opts.initial_pose)  # type: ignore[arg-type]
-    kp, kd = robot.gain_arrays("stand")
-    q_stand = robot.q_default
-    controllers: dict = {Mode.PASSIVE: PassiveController(robot.n), Mode.DAMP: DampingController(np.array(robot.damping_kd)),
-                         Mode.ESTOP: DampingController(np.array(robot.damping_kd))}
-    policy_ctl = None
-    if policy is not None:
-        policy_ctl = PolicyController(robot, policy, opts.tick_dt, np.array(opts.command, dtype=np.float64))
-        q_stand = stand_pose(robot, policy.cfg)
-        controllers[Mode.RUN] = policy_ctl
-    controllers[Mode.STAND] = StandController(q_stand, kp, kd, robot.stand, opts.tick_dt)
-    machine = ModeMachine(controllers)
-    log = None
-    if opts.log is not None:
-        from gvhc_runtime.log_writer import McapLogWriter
-
-        n_obs = policy_ctl.obs_builder.dim if policy_ctl else 0
-        n_act = policy.cfg.n_action if policy else 0
-        meta = {"robot_config": json.dumps(robot.model_dump(mode="json")),
-                "run_options": json.dumps(asdict(opts), default=str)}
+    bridge = _make_bridge(robot, opts)
+    try:
+        kp, kd = robot.gain_arrays("stand")
+        q_stand = robot.q_default
+        margin = robot.safety.soft_limit_margin_rad
+        damp = DampingController(np.array(robot.damping_kd), robot.q_lower + margin, robot.q_upper - margin)
+        controllers: dict = {Mode.PASSIVE: PassiveController(robot.n), Mode.DAMP: damp, Mode.ESTOP: damp}
+        policy_ctl = None
         if policy is not None:
-            meta["policy_config"] = policy.cfg.to_json()
-            meta["policy_obs_layout"] = json.dumps(policy_ctl.obs_builder.layout)
-        log = McapLogWriter(opts.log, n_motor=robot.n, n_obs=n_obs, n_action=n_act, metadata=meta)
-    pin_model = PinModel(robot)
-    rules = [SelfCollisionRule(pin_model, robot.safety.self_collision_clearance_m),
-             BalanceRule(pin_model, robot.safety.support_margin_m)]
-    runtime = Runtime(bridge, machine, SafetyLayer(robot, rules), tick_dt=opts.tick_dt,
-                      operators=[ScheduledOperator(schedule)], policy=policy_ctl, log=log,
-                      fall_tilt_rad=robot.safety.max_tilt_rad, status=opts.status)
+            policy_ctl = PolicyController(robot, policy, opts.tick_dt, np.array(opts.command, dtype=np.float64))
+            q_stand = stand_pose(robot, policy.cfg)
+            controllers[Mode.RUN] = policy_ctl
+        stand = StandController(q_stand, kp, kd, robot.stand, opts.tick_dt)
+        controllers[Mode.STAND] = stand
+        machine = ModeMachine(controllers)
+        observe = opts.wire is not None and opts.wire.observe
+        operators: list = []
+        if not observe and opts.operator == "schedule":
+            operators.append(ScheduledOperator(schedule))
+        elif not observe:
+            from bridges.remote_operator import RemoteOperator
+
+            operators.append(RemoteOperator(policy_ctl.command if policy_ctl else None,
+                                            policy.cfg.command.max if policy else [0.0, 0.0, 0.0]))
+        pin_model = PinModel(robot)
+        rules = [SelfCollisionRule(pin_model, robot.safety.self_collision_clearance_m),
+                 BalanceRule(pin_model, robot.safety.support_margin_m, standing=lambda: stand.done)]
+        log = None
+        if opts.log is not None:
+            from gvhc_runtime.log_writer import McapLogWriter
+
+            n_obs = policy_ctl.obs_builder.dim if policy_ctl else 0
+            n_act = policy.cfg.n_action if policy else 0
+            meta = {"robot_config": json.dumps(robot.model_dump(mode="json")),
+                    "run_options": json.dumps(asdict(opts), default=str)}
+            if policy is not None:
+                meta["policy_config"] = policy.cfg.to_json()
+                meta["policy_obs_layout"] = json.dumps(policy_ctl.obs_builder.layout)
+            log = McapLogWriter(opts.log, n_motor=robot.n, n_obs=n_obs, n_action=n_act, metadata=meta)
+        monitors = []
+        if opts.bridge in ("dds", "zenoh"):
+            monitors.append(_foreign_publisher_monitor(bridge))
+            if bridge.publish:
+                import sys
+
+                from gvhc_runtime.preflight import require_preflight
+
+                require_preflight(bridge, robot, need_remote=opts.operator == "remote",
+                                  window_s=(opts.wire or WireOptions()).preflight_s,
+                                  print_fn=lambda m: print(m, file=sys.stderr))
+        runtime = Runtime(bridge, machine, SafetyLayer(robot, rules), tick_dt=opts.tick_dt, operators=operators,
+                          policy=policy_ctl, log=log, fall_tilt_rad=robot.safety.max_tilt_rad, status=opts.status,
+                          monitors=monitors)
+    except BaseException:
+        bridge.close()
+        raise
     return Run(robot, runtime, bridge, policy.cfg if policy else None, log)

@@ -35,6 +35,8 @@ class SafetyLayer:
     def __init__(self, cfg: RobotConfig, model_rules: list[ModelRule] | None = None) -> None:
         self.cfg = cfg
         self._kd = np.array(cfg.damping_kd, dtype=np.float64)
+        self._soft_lo = cfg.q_lower + cfg.safety.soft_limit_margin_rad
+        self._soft_hi = cfg.q_upper - cfg.safety.soft_limit_margin_rad
         self.sanity = StateSanity(cfg)
         self.fall = FallDetector(cfg)
         self.watchdog = Watchdog(cfg.safety.watchdog_ticks, cfg.safety.overrun_streak)
@@ -58,10 +60,11 @@ class SafetyLayer:
 
     # -- the two questions ----------------------------------------------------------------------------
     def damping(self, state: RobotState | None) -> JointCommand:
-        """kp 0, kd per motor; q (irrelevant at kp 0) is the measured pose, made finite and inside limits."""
+        """kp 0, kd per motor; q (irrelevant at kp 0) is the measured pose, made finite and inside the soft
+        limits, so a damping command never trips the joint-limit clamp."""
         q = state.q if state is not None else np.zeros(self.cfg.n)
         cmd = JointCommand.damping(q, self._kd)
-        np.clip(cmd.q, self.cfg.q_lower, self.cfg.q_upper, out=cmd.q)
+        np.clip(cmd.q, self._soft_lo, self._soft_hi, out=cmd.q)
         return cmd
 
     def check_timing(self, fresh: bool, late: bool) -> Verdict | None:

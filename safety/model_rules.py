@@ -6,6 +6,8 @@ policy's targets change once per policy step, not every tick.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from gvhc_runtime.records import JointCommand, Mode, RobotState
@@ -47,9 +49,13 @@ class SelfCollisionRule:
 
 class BalanceRule:
     """While standing, the CoM's ground projection stays ``margin_m`` inside the support polygon of the
-    feet in contact, from the measured joints and the IMU's orientation."""
+    feet in contact, from the measured joints and the IMU's orientation.
 
-    def __init__(self, model: PinModel, margin_m: float, foot_tol_m: float = 0.02, every: int = 5) -> None:
+    "Standing" is STAND once its move has arrived (``standing()`` true): during the move the robot may
+    still hang from its gantry with dangling legs, where a support polygon means nothing."""
+
+    def __init__(self, model: PinModel, margin_m: float, foot_tol_m: float = 0.02, every: int = 5,
+                 standing: Callable[[], bool] | None = None) -> None:
         self.model = model
         self.margin_m = margin_m
         self.foot_tol_m = foot_tol_m
@@ -58,6 +64,7 @@ class BalanceRule:
         self.every = every
         self._k = 0
         self._last: Verdict | None = None
+        self._standing = standing or (lambda: True)
 
     def margin(self, state: RobotState) -> float:
         m = self.model
@@ -67,7 +74,7 @@ class BalanceRule:
         return support_margin(m.com(qp), feet, self.foot_tol_m, ground)
 
     def check(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Verdict | None:
-        if mode != Mode.STAND:
+        if mode != Mode.STAND or not self._standing():
             self._k = 0
             return None
         k, self._k = self._k, self._k + 1

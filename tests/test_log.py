@@ -1,4 +1,5 @@
-"""The MCAP tick log: exact round trip, truncated files, killed writers, bad files, log info."""
+"""The MCAP tick log: exact round trip, valid protobuf, truncated files, killed writers, bad files,
+log info."""
 
 from __future__ import annotations
 
@@ -13,14 +14,24 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import io
+from typing import Any
+
+import mcap.writer
 import numpy as np
 import pytest
+import zstandard
 from mcap.reader import make_reader
+from mcap.records import Schema
+from mcap.writer import Writer
 
 from gvhc_runtime.errors import GvhcError, LogFormatError
 from gvhc_runtime.log_info import format_log_info
-from gvhc_runtime.log_reader import MCAP_MAGIC, LogData, read_log
-from gvhc_runtime.log_writer import McapLogWriter
+from gvhc_runtime.log_reader import TOPICS, MCAP_MAGIC, LogData, decode_protobuf, proto_fields, read_log
+from gvhc_runtime.log_writer import (
+    F_BASE, F_FAULT, F_HEIGHT, F_POLICY, F_TEMP, PROTO_CHANNELS, Layout, McapLogWriter, _McapSink,
+    proto_schema,
+)  # fmt: skip
 from gvhc_runtime.records import BasePose, JointCommand, Mode, RobotState
 
 N_MOTOR, N_OBS, N_ACTION = 29, 47, 12
@@ -76,7 +87,10 @@ def write_run(path: Path, *, with_motor_extras: bool = True) -> Sent:
                 gyro=rng.standard_normal(3), acc=rng.standard_normal(3), remote=rng.bytes(40),
                 motor_temp=rng.uniform(20, 80, N_MOTOR) if with_motor_extras else None,
                 motor_fault=rng.integers(0, 2**31, N_MOTOR) if with_motor_extras else None,
+                base_height_m=None if k % 4 == 1 else float(rng.uniform(0.5, 0.8)),
             )  # fmt: skip
+            if k in (6, 8):
+                st.base_height_m = [np.nan, -np.inf][k // 8]
             if k == 3:
                 st.tau_est[:3] = [np.inf, -np.inf, np.nan]
             cmd = JointCommand(*(_awkward(rng, N_MOTOR) for _ in range(5)))
@@ -96,7 +110,8 @@ def write_run(path: Path, *, with_motor_extras: bool = True) -> Sent:
                 if at == k:
                     w.event(t, kind, data)
             sent.add("state", t=t, tick=k, q=st.q, dq=st.dq, tau_est=st.tau_est, quat_wxyz=st.quat_wxyz,
-                     gyro=st.gyro, acc=st.acc, remote=np.frombuffer(st.remote, np.uint8))  # fmt: skip
+                     gyro=st.gyro, acc=st.acc, remote=np.frombuffer(st.remote, np.uint8),
+                     base_height_m=np.nan if st.base_height_m is None else st.base_height_m)  # fmt: skip
             if with_motor_extras:
                 sent.add("state", motor_temp=st.motor_temp, motor_fault=st.motor_fault)
             sent.add("command", t=t, tick=k, q=cmd.q, dq=cmd.dq, tau=cmd.tau, kp=cmd.kp, kd=cmd.kd)
@@ -160,8 +175,33 @@ def test_round_trip_every_tick_and_field_exact(run: tuple[Path, Sent]) -> None:
     assert [e["t"] for e in log.events] == [sent.state["t"][k] for k, _, _ in EVENTS]
 
 
+def _runtime_classes(summary_schemas: dict[int, Schema]) -> dict[int, Any]:
+    """schema id -> message class made by the protobuf runtime from the file's own FileDescriptorSet."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    out = {}
+    for sid, schema in summary_schemas.items():
+        if schema.encoding == "protobuf":
+            pool = descriptor_pool.DescriptorPool()
+            for file in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+                pool.Add(file)
+            out[sid] = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+    return out
+
+
+def _runtime_value(msg: Any, field: Any) -> Any:
+    """A field of a runtime-decoded message as LogData holds it (absent optional double: NaN)."""
+    value = getattr(msg, field.name)
+    if field.is_repeated:
+        return np.array(value, dtype=np.float64 if field.type == field.TYPE_DOUBLE else np.int64)
+    if field.has_presence and field.type == field.TYPE_DOUBLE and not msg.HasField(field.name):
+        return np.float64(np.nan)
+    return np.frombuffer(value, np.uint8) if isinstance(value, bytes) else value
+
+
 def test_mcap_is_standard_and_times_monotone(run: tuple[Path, Sent]) -> None:
-    """Other MCAP tools (Foxglove) see JSON channels with JSON schemas and ordered log times."""
+    """Other MCAP tools (Foxglove) see protobuf tick channels with FileDescriptorSet schemas, JSON
+    events and summary, and ordered log times; the protobuf runtime decodes what the reader reads."""
     path, sent = run
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -171,18 +211,128 @@ def test_mcap_is_standard_and_times_monotone(run: tuple[Path, Sent]) -> None:
         assert set(topics) == {
             "/state", "/command", "/policy", "/timing", "/mode", "/ground_truth", "/events", "/summary"
         }  # fmt: skip
-        assert all(c.message_encoding == "json" for c in topics.values())
-        assert all(summary.schemas[c.schema_id].encoding == "jsonschema" for c in topics.values())
-        messages = [m for _, _, m in reader.iter_messages(log_time_order=False)]
-    times = [m.log_time for m in messages]
+        for topic, channel in topics.items():
+            schema = summary.schemas[channel.schema_id]
+            if topic in PROTO_CHANNELS:
+                assert (channel.message_encoding, schema.encoding) == ("protobuf", "protobuf"), topic
+                assert schema.name == f"gvhc.log.{PROTO_CHANNELS[topic][0]}"
+            else:
+                assert (channel.message_encoding, schema.encoding) == ("json", "jsonschema"), topic
+        classes = _runtime_classes(summary.schemas)
+        messages = [(c, m) for _, c, m in reader.iter_messages(log_time_order=False)]
+    times = [m.log_time for _, m in messages]
     assert times == sorted(times)
+    assert times[0] == round(sent.state["t"][0] * 1e9)
+    assert [m.sequence for c, m in messages if c.topic == "/state"] == list(range(T))
 
     def no_constants(name: str) -> None:
         raise AssertionError(f"non-standard JSON constant {name}")
 
-    for m in messages:  # strict JSON (tick 3 holds inf, -inf and NaN: they are quoted)
-        json.loads(m.data, parse_constant=no_constants)
-    assert times[0] == round(sent.state["t"][0] * 1e9)
+    log = read_log(path)
+    checked = dict.fromkeys(PROTO_CHANNELS, 0)
+    for channel, m in messages:
+        if channel.topic not in PROTO_CHANNELS:
+            json.loads(m.data, parse_constant=no_constants)  # strict JSON
+            continue
+        cls = classes[channel.schema_id]
+        msg = cls.FromString(m.data)
+        if msg.tick % 7 != 3:  # tick 3 holds inf, -inf and NaN; every 7th tick from there is plenty
+            continue
+        got = getattr(log, TOPICS[channel.topic])
+        row = int(np.flatnonzero(got["tick"] == msg.tick)[0])
+        names = {f.name for f in cls.DESCRIPTOR.fields}
+        assert set(got) <= names | {"motor_temp", "motor_fault"}, channel.topic
+        for field in cls.DESCRIPTOR.fields:
+            if field.name not in got:  # motor extras only when some tick had them
+                assert len(getattr(msg, field.name)) == 0, field.name
+                continue
+            assert_exact(np.asarray(got[field.name][row]), np.asarray(_runtime_value(msg, field)), field.name)
+        checked[channel.topic] += 1
+    assert all(n > 10 for n in checked.values()), checked
+
+
+def _sink_rows(layout: Layout, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Tick rows as the parent fills them, every optional input varying from row to row."""
+    c = layout.cols
+    rows = rng.standard_normal((n, layout.width))
+    rows[:, c["t"]] = (np.arange(n) * 0.002)[:, None]
+    rows[:, c["tick"]] = np.arange(n)[:, None] + 120  # crosses the 1- to 2-byte varint boundary
+    rows[:, c["mode"]] = rng.integers(-1, 6, (n, 1))
+    rows[:, c["safety_level"]] = rng.integers(0, 3, (n, 1))
+    rows[:, c["overrun"]] = rng.integers(0, 2, (n, 1))
+    rows[:, c["motor_fault"]] = rng.integers(0, 2**40, (n, layout.n_motor))
+    bits = (F_POLICY, F_BASE, F_TEMP, F_FAULT, F_HEIGHT)
+    rows[:, c["flags"]] = sum(b * rng.integers(0, 2, (n, 1)) for b in bits)
+    return rows
+
+
+def test_sink_with_and_without_fast_path_writes_the_same_bytes() -> None:
+    """The child writes records straight into the mcap writer's chunk (mcap internals); the portable
+    path (Writer.add_message) must give the very same file, so the fast path keeps the books right."""
+    layout = Layout(5, 3, 2)
+    rows = _sink_rows(layout, 300, np.random.default_rng(3))
+    files = []
+    for use_fast in (True, False):
+        out = io.BytesIO()
+        sink = _McapSink(out, layout, {"run_args": "[]"}, fast=use_fast)
+        assert (sink._fast is not None) == use_fast, "the fast path does not work with this mcap version"
+        sink.write_rows(rows[:120])
+        sink.write_event(b'{"t":0.1,"kind":"message","data":{}}')
+        sink.maybe_flush(idle=True)
+        sink.write_rows(rows[120:])
+        sink.finish(b'{"ticks":300}')
+        files.append(out.getvalue())
+    assert files[0] == files[1]
+    assert mcap.writer.zstandard is zstandard  # the chunk level is swapped in only while flushing
+
+
+def test_hand_encoding_is_protobuf() -> None:
+    """Messages of the writer's own encoder (any flags), and the same messages re-encoded by the
+    protobuf runtime (canonical field order, zero values left out), decode to the same arrays."""
+    layout = Layout(5, 3, 2)
+    rows = _sink_rows(layout, 60, np.random.default_rng(4))
+    rows[0, layout.cols["t"]] = 0.0  # the runtime leaves out t = 0, tick = 0, mode = 0, overrun = false
+    rows[0, layout.cols["tick"]] = 0
+    out = io.BytesIO()
+    sink = _McapSink(out, layout, {})
+    sink.write_rows(rows)
+    sink.finish(None)
+    out.seek(0)
+    reader = make_reader(out)
+    summary = reader.get_summary()
+    assert summary is not None
+    classes = _runtime_classes(summary.schemas)
+    by_topic: dict[str, tuple[Schema, list[bytes], list[bytes]]] = {}
+    for schema, channel, m in reader.iter_messages():
+        _, ours, canonical = by_topic.setdefault(channel.topic, (schema, [], []))
+        ours.append(m.data)
+        canonical.append(classes[schema.id].FromString(m.data).SerializeToString())
+    assert set(by_topic) == set(PROTO_CHANNELS)
+    for topic, (schema, ours, canonical) in by_topic.items():
+        assert schema.data == proto_schema(topic)[1]
+        fields = proto_fields(schema)
+        a, partial_a = decode_protobuf(ours, fields)
+        b, partial_b = decode_protobuf(canonical, fields)
+        assert ours != canonical or topic == "/policy"
+        assert set(a) == set(b) and partial_a == partial_b, topic
+        for name in a:
+            assert_exact(a[name], b[name], f"{topic} {name}")
+    state, _ = decode_protobuf(by_topic["/state"][1], proto_fields(by_topic["/state"][0]))
+    flags = rows[:, layout.cols["flags"].start].astype(int)
+    height = np.where(flags & F_HEIGHT, rows[:, layout.cols["base_height_m"].start], np.nan)
+    assert_exact(state["base_height_m"], height, "base_height_m")
+    fault = rows[:, layout.cols["motor_fault"]].astype(np.int64)
+    assert_exact(state["motor_fault"][flags & F_FAULT > 0], fault[flags & F_FAULT > 0].astype(float), "fault")
+    mode, _ = decode_protobuf(by_topic["/mode"][1], proto_fields(by_topic["/mode"][0]))
+    assert mode["mode"].min() == -1 and mode["tick"][0] == 0  # a negative int32 is a 10-byte varint
+    # Also valid protobuf, though no GVHC writer makes it: unpacked repeated, an unknown field, a
+    # repeated field split in two, a singular field given twice (the last counts).
+    d = np.array([1.5, -2.0, 3.25]).tobytes()
+    odd = (b"\x09" + d[:8] + b"\x19" + d[:8] + b"\x78\x05" + b"\x19" + d[8:16] + b"\x22\x08" + d[16:]
+           + b"\x22\x08" + d[:8] + b"\x09" + d[8:16])  # fmt: skip
+    got, _ = decode_protobuf([odd, odd], proto_fields(by_topic["/policy"][0]))
+    assert got["t"].tolist() == [-2.0, -2.0] and got["obs"].tolist() == [[1.5, -2.0]] * 2
+    assert got["action"].tolist() == [[3.25, 1.5]] * 2
 
 
 def test_optional_motor_fields_absent_when_not_reported(tmp_path: Path) -> None:
@@ -195,9 +345,69 @@ def test_optional_motor_fields_absent_when_not_reported(tmp_path: Path) -> None:
                      safety_level=0)  # fmt: skip
     log = read_log(path)
     assert "motor_temp" not in log.state and "motor_fault" not in log.state
+    assert log.state["base_height_m"].shape == (5,) and np.isnan(log.state["base_height_m"]).all()
     assert log.policy["obs"].shape == (0, 2) and log.ground_truth["pos_w"].shape == (0, 3)
     assert list(log.mode["mode_name"]) == ["DAMP"] * 5
     assert log.summary is None and log.metadata == {}
+
+
+def test_odd_scalars_survive(tmp_path: Path) -> None:
+    """A NaN tick, an unknown or NaN mode, a clock that is NaN or steps back: logged, never fatal."""
+    path = tmp_path / "odd.mcap"
+    ticks = [0, float("nan"), 2, 3]
+    modes = [int(Mode.RUN), 7, float("nan"), -3]
+    times = [1.0, float("nan"), 0.5, 2.0]
+    heights = [None, 0.8, float("nan"), None]
+    with McapLogWriter(path, n_motor=2, n_obs=1, n_action=1) as w:
+        for t, tick, mode, height in zip(times, ticks, modes, heights, strict=True):
+            st = RobotState.zeros(2)
+            st.t, st.tick, st.base_height_m = t, tick, height  # type: ignore[assignment]
+            cmd = JointCommand.zero_torque(2)
+            kw: dict[str, Any] = dict(lateness_s=0.0, compute_s=0.0, overrun=False, safety_level=-1)
+            w.append(st, cmd, mode, **kw)  # type: ignore[arg-type]
+    log = read_log(path)
+    assert log.state["tick"].tolist() == [0, -1, 2, 3]
+    assert log.mode["mode"].tolist() == [3, 7, -1, -3]
+    assert log.mode["mode_name"].tolist() == ["RUN", "7", "-1", "-3"]
+    assert log.mode["safety_level"].tolist() == [-1] * 4
+    assert_exact(log.state["t"], np.array(times), "t")
+    assert_exact(log.state["base_height_m"], np.array([np.nan, 0.8, np.nan, np.nan]), "base_height_m")
+    with open(path, "rb") as f:
+        log_times = [m.log_time for _, _, m in make_reader(f).iter_messages(topics=["/state"])]
+    assert log_times == [10**9, 10**9, 10**9, 2 * 10**9]
+    assert "ticks:     4 (tick 0 .. 3)" in format_log_info(path)
+
+
+def test_version_1_json_logs_still_read(tmp_path: Path) -> None:
+    """Logs written before the protobuf channels (format version 1, every channel JSON) still read."""
+    path = tmp_path / "v1.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("gvhc_log", {"format": "gvhc-log", "version": "1", "n_motor": "2", "n_obs": "1",
+                                    "n_action": "1"})  # fmt: skip
+        w.add_metadata("run_args", {"json": "[]"})
+        cid = {}
+        for topic in ("/state", "/mode", "/events"):
+            sid = w.register_schema(name=topic, encoding="jsonschema", data=b"{}")
+            cid[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        for k in range(3):
+            state = {"t": k * 0.5, "tick": k, "q": [k, "NaN"], "dq": [0, 0], "tau_est": [0, "-Infinity"],
+                     "quat_wxyz": [1, 0, 0, 0], "gyro": [0, 0, 0], "acc": [0, 0, 9.81], "remote": [k] * 40}
+            mode = {"t": k * 0.5, "tick": k, "mode": 3, "mode_name": "RUN", "safety_level": 0}
+            for topic, msg in (("/state", state), ("/mode", mode)):
+                w.add_message(cid[topic], k * 500_000_000, json.dumps(msg).encode(), k * 500_000_000)
+        w.add_message(cid["/events"], 10**9, b'{"t":1.0,"kind":"message","data":{"x":1}}', 10**9)
+        w.finish()
+    log = read_log(path)
+    assert not log.truncated and log.metadata == {"run_args": "[]"}
+    assert log.state["tick"].tolist() == [0, 1, 2] and log.state["tick"].dtype == np.int64
+    assert_exact(log.state["q"], np.array([[0.0, np.nan], [1.0, np.nan], [2.0, np.nan]]), "q")
+    assert log.state["tau_est"][0, 1] == -np.inf and log.state["remote"].dtype == np.uint8
+    assert np.isnan(log.state["base_height_m"]).all() and log.state["base_height_m"].shape == (3,)
+    assert log.mode["mode_name"].tolist() == ["RUN"] * 3
+    assert log.command["q"].shape == (0, 2) and log.events[0]["data"] == {"x": 1}
+    assert "ticks:     3 (tick 0 .. 2)" in format_log_info(path)
 
 
 def _chunk_middles(path: Path) -> list[int]:

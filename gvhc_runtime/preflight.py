@@ -1,0 +1,82 @@
+"""Pre-flight before arming on a G1 (real or virtual): refuse unless the robot looks exactly as expected.
+
+Checks, for ``window_s`` of listening: state arrives fresh at the expected rate with good CRCs;
+``mode_machine`` matches the robot config; IMU and joint readings are sane and inside limits; nobody else
+publishes ``rt/lowcmd``; the remote is alive (when it is the operator). Prints what it checked.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from gvhc_runtime.errors import BridgeError
+from gvhc_runtime.robot_config import RobotConfig
+
+
+@dataclass(slots=True)
+class PreflightReport:
+    checks: list[tuple[str, bool, str]] = field(default_factory=list)  # (name, passed, detail)
+
+    @property
+    def ok(self) -> bool:
+        return all(p for _, p, _ in self.checks)
+
+    def lines(self) -> list[str]:
+        return [f"  [{'ok' if p else 'FAIL'}] {name}: {detail}" for name, p, detail in self.checks]
+
+    def failure(self) -> str:
+        return "; ".join(f"{name}: {detail}" for name, p, detail in self.checks if not p)
+
+
+def preflight(bridge, robot: RobotConfig, *, rate_hz: float = 500.0, window_s: float = 0.5,
+              need_remote: bool = False, discovery_s: float = 3.0) -> PreflightReport:
+    """bridge: a G1Bridge (read(), mode_machine, bad_crc, foreign_publishers_seen()).
+
+    Waits up to discovery_s for a first state (DDS discovery takes a few hundred ms), then listens for
+    window_s and judges what it heard."""
+    from bridges.remote import is_zero
+    from safety.state_rules import FallDetector, StateSanity
+
+    rep = PreflightReport()
+    t0 = time.perf_counter()
+    while bridge.read() is None and time.perf_counter() - t0 < discovery_s:
+        time.sleep(0.001)
+    t0 = time.perf_counter()
+    states, last, remote_alive = 0, None, False
+    foreign = bridge.foreign_publishers_seen()
+    while time.perf_counter() - t0 < window_s:
+        s = bridge.read()
+        if s is None:
+            time.sleep(0.0005)
+            continue
+        states += 1
+        last = s
+        remote_alive = remote_alive or not is_zero(s.remote)
+    foreign += bridge.foreign_publishers_seen()
+    expected = rate_hz * window_s
+    rep.checks.append(("state rate", states >= 0.8 * expected,
+                       f"{states / window_s:.0f} Hz fresh states (expected {rate_hz:.0f} Hz), {bridge.bad_crc} bad CRC"))
+    mm = bridge.mode_machine
+    rep.checks.append(("mode_machine", mm == robot.mode_machine,
+                       f"robot reports {mm}, config {robot.name} expects {robot.mode_machine}"))
+    if last is not None:
+        v = StateSanity(robot).check(last) or FallDetector(robot).check(last)
+        rep.checks.append(("state sanity", v is None, "IMU and joints sane, inside limits" if v is None else v.message))
+    else:
+        rep.checks.append(("state sanity", False, "no state received"))
+    rep.checks.append(("rt/lowcmd", foreign == 0, "no other publisher" if foreign == 0 else
+                       f"{foreign} command(s) from another publisher: something else is commanding the robot"))
+    if need_remote:
+        rep.checks.append(("remote", remote_alive, "remote alive" if remote_alive else "remote bytes all zero"))
+    return rep
+
+
+def require_preflight(bridge, robot: RobotConfig, *, print_fn=print, **kw) -> PreflightReport:
+    rep = preflight(bridge, robot, **kw)
+    print_fn("pre-flight:")
+    for line in rep.lines():
+        print_fn(line)
+    if not rep.ok:
+        raise BridgeError(f"pre-flight refused to arm: {rep.failure()}")
+    return rep

@@ -1,0 +1,180 @@
+"""Sim-in-the-loop across processes: the runtime drives the virtual G1 over the real wire (DDS, Zenoh)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from gvhc_runtime.log_reader import read_log
+from gvhc_runtime.records import JointCommand
+from tests.wire_helpers import POLICY, domain_for, free_port, gvhc, read_status, start_server, stop, \
+    transport_args  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", ["dds", "zenoh"])
+def test_foreign_policy_walks_20s_against_the_virtual_g1(kind, tmp_path):
+    dom, port = domain_for(f"walk-{kind}"), free_port()
+    status = tmp_path / "vg.json"
+    server = start_server(kind, dom, port, status)
+    try:
+        summary = tmp_path / "s.json"
+        run = gvhc("run", "--bridge", kind, *transport_args(kind, dom, port, "client"), "--arm", "--sim-ground-truth",
+                   "--policy", str(POLICY), "--command", "vx=0.5", "--duration", "22", "--schedule", "stand@0,run@2",
+                   "--summary-json", str(summary), "--log", str(tmp_path / "run.mcap"))
+        out, err = run.communicate(timeout=120)
+        assert run.returncode == 0, err
+        s = json.loads(summary.read_text())
+        vg = read_status(status)
+    finally:
+        stop(server)
+    assert s["final_mode"] == "RUN", (s, err)
+    assert not s["fell"] and s["min_base_height_m"] > 0.5
+    assert 0.3 < s["mean_forward_speed_mps"] < 0.65
+    assert s["run_time_s"] > 19.9
+    assert vg["dropped_bad_crc"] == 0 and vg["dropped_mode_machine"] == 0
+    assert vg["commands_applied"] > 0.9 * s["ticks"]
+
+
+def test_runtime_killed_the_virtual_g1_goes_limp_within_its_timeout(tmp_path):
+    dom = domain_for("kill-runtime")
+    status = tmp_path / "vg.json"
+    server = start_server("dds", dom, 0, status, "--cmd-timeout", "0.1")
+    try:
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "30", "--schedule", "stand@0")
+        deadline = time.time() + 30
+        while read_status(status)["commands_applied"] < 500 and time.time() < deadline:
+            time.sleep(0.1)
+        assert not read_status(status)["zero_torque"]
+        os.kill(run.pid, signal.SIGKILL)
+        run.communicate(timeout=10)
+        time.sleep(0.6)
+        vg = read_status(status)
+    finally:
+        stop(server)
+    assert vg["zero_torque"] and vg["timeouts"] == 1
+    assert vg["zero_torque_since_t"] - vg["last_command_t"] <= 0.1 + 0.0041  # the timeout, to within two ticks
+
+
+def test_virtual_g1_killed_runtime_damps_and_exits_cleanly(tmp_path):
+    dom = domain_for("kill-g1")
+    status = tmp_path / "vg.json"
+    server = start_server("dds", dom, 0, status)
+    log, summary = tmp_path / "run.mcap", tmp_path / "s.json"
+    run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "30", "--schedule", "stand@0",
+               "--log", str(log), "--summary-json", str(summary))
+    deadline = time.time() + 30
+    while read_status(status)["commands_applied"] < 500 and time.time() < deadline:
+        time.sleep(0.1)
+    os.kill(server.pid, signal.SIGKILL)
+    server.communicate(timeout=10)
+    out, err = run.communicate(timeout=30)
+    assert run.returncode == 0, err
+    s = json.loads(summary.read_text())
+    assert s["exit_reason"].startswith("no state")
+    data = read_log(log)
+    assert not data.truncated and data.summary is not None
+    safety = [e["data"]["code"] for e in data.events if e["kind"] == "safety"]
+    assert "stale_state" in safety
+    assert np.all(data.command["kp"][-5:] == 0.0), "the last commands sent are damping"
+
+
+def test_bad_crc_commands_are_dropped_and_a_second_publisher_is_detected(tmp_path):
+    from bridges.transport import DdsTransport
+    from bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_, make_lowcmd
+
+    dom = domain_for("crc")
+    status = tmp_path / "vg.json"
+    server = start_server("dds", dom, 0, status)
+    tr = DdsTransport(dom)
+    pub = tr.publisher(TOPIC_LOWCMD, LowCmd_)
+    stop_flag = threading.Event()
+    try:
+        def inject() -> None:  # a second publisher on rt/lowcmd, and its CRCs are wrong
+            bad = make_lowcmd(JointCommand.zero_torque(29), mode_machine=5)
+            bad.crc ^= 0x1
+            while not stop_flag.is_set():
+                pub(bad)
+                time.sleep(0.01)
+
+        th = threading.Thread(target=inject, daemon=True)
+        th.start()
+        time.sleep(1.0)
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "3", "--schedule", "stand@0")
+        out, err = run.communicate(timeout=60)
+        vg = read_status(status)
+    finally:
+        stop_flag.set()
+        stop(server)
+        tr.close()
+    assert vg["dropped_bad_crc"] >= 50 and vg["commands_applied"] == 0
+    assert run.returncode == 2 and "rt/lowcmd" in err and "another publisher" in err
+
+
+def test_remote_start_a_select_walks_the_mode_machine(tmp_path):
+    dom = domain_for("remote")
+    status = tmp_path / "vg.json"
+    server = start_server("dds", dom, 0, status, "--remote", "start@1.5,a@4.5,select@7.0")
+    log = tmp_path / "run.mcap"
+    try:
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--operator", "remote",
+                   "--policy", str(POLICY), "--duration", "7.5", "--log", str(log))
+        out, err = run.communicate(timeout=60)
+    finally:
+        stop(server)
+    assert run.returncode == 0, err
+    modes = [(e["data"]["from"], e["data"]["to"], e["data"]["reason"]) for e in read_log(log).events
+             if e["kind"] == "mode"]
+    assert [(a, b) for a, b, _ in modes] == [("PASSIVE", "STAND"), ("STAND", "RUN"), ("RUN", "DAMP")], modes
+    assert [r for _, _, r in modes] == ["remote Start", "remote A", "remote Select"]
+
+
+def test_preflight_refuses_wrong_mode_machine_and_stale_state(tmp_path):
+    dom = domain_for("preflight")
+    status = tmp_path / "vg.json"
+    server = start_server("dds", dom, 0, status, "--mode-machine", "4")
+    try:
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "2", "--schedule", "stand@0")
+        out, err = run.communicate(timeout=60)
+    finally:
+        stop(server)
+    assert run.returncode == 2 and "mode_machine" in err and "robot reports 4" in err
+    assert read_status(status)["commands_applied"] == 0
+    # nobody publishes state at all
+    run = gvhc("run", "--bridge", "dds", "--domain", str(domain_for("nobody")), "--arm", "--duration", "2")
+    out, err = run.communicate(timeout=60)
+    assert run.returncode == 2 and "state rate" in err
+
+
+@pytest.mark.parametrize("flag", ["--observe", "--shadow"])
+def test_observe_and_shadow_publish_nothing(flag, tmp_path):
+    from bridges.transport import DdsTransport
+    from bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_
+
+    dom = domain_for(f"quiet{flag}")
+    status = tmp_path / "vg.json"
+    server = start_server("dds", dom, 0, status)
+    tr = DdsTransport(dom)
+    sub = tr.subscribe(TOPIC_LOWCMD, LowCmd_)
+    log = tmp_path / "run.mcap"
+    try:
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), flag, "--duration", "2", "--schedule", "stand@0",
+                   "--log", str(log))
+        while run.poll() is None:
+            sub.take()
+            time.sleep(0.005)
+        out, err = run.communicate()
+        sub.take()
+        vg = read_status(status)
+    finally:
+        stop(server)
+        tr.close()
+    assert run.returncode == 0, err
+    assert sub.count == 0 and vg["commands_received"] == 0
+    data = read_log(log)
+    assert len(data.state["t"]) > 500  # it listened and logged the whole time
