@@ -108,7 +108,10 @@ def test_knee_driven_to_3_rad_is_clamped_inside_limits_and_effort(tmp_path):
     tau = np.array(rec.tau_motor)
     assert np.all(q_cmd <= robot.q_upper + 1e-12) and np.all(q_cmd >= robot.q_lower - 1e-12)
     assert np.all(np.abs(tau) <= robot.effort_limit + 1e-9), "torque inside the effort limit every tick"
-    assert {"joint_limit", "torque_limit"} <= set(rec.codes())
+    # the 3 rad target is ramped (step limit) and held back by the motor's effort limit; it never gets
+    # past the soft joint limit
+    assert {"target_step", "torque_limit"} <= set(rec.codes())
+    assert q_cmd[:, 3].max() <= robot.q_upper[3] - robot.safety.soft_limit_margin_rad + 1e-12
     # it never got beyond limits; it either stayed up or was damped
     st = run.runtime.stats
     z = st.base_z[: st.ticks]
