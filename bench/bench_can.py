@@ -72,7 +72,8 @@ def main() -> None:
     bridge = CanBridge(cfg2)
     for m in motors:  # startup done: the motors (threads and buses) go, the bridge stays
         m.stop()
-    show(f"CanBridge.write ({len(cfg2.motors)} motors, nobody listening)", timeit(lambda: bridge.write(cmd), args.iters))
+    w = timeit(lambda: bridge.write(cmd), args.iters)
+    show(f"CanBridge.write ({len(cfg2.motors)} motors, nobody listening)", w)
     show("CanBridge.read, nothing pending", timeit(bridge.read, args.iters))
     bridge.close()
 

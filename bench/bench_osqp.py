@@ -14,9 +14,11 @@ the measured pose plus an offset:
 * collision, RUN: the left arm measured ~4.5 cm into the torso capsule and commanded further in (OSQP).
 * support, STAND: both ankles commanded forward, moving the CoM past the toes (OSQP).
 
-Prints p50 / p99 / max of the whole check() in us (build + check + solve), the ticks that ran OSQP and
-OSQP's own update + solve time, the collision rescans, and how many ticks would have exceeded the
-filter's default time budget (--budget-us; the run itself has no budget so every time is measured).
+Prints p50 / p99 / max of the whole check() in us (build + check + solve) by the wall clock, p50 / p99 of the
+same by this thread's CPU clock (``time.thread_time``: what the code costs, without the time other
+processes took the core: on a shared machine the two differ), the ticks that ran OSQP and OSQP's own
+update + solve time (wall), the full collision rescans, and how many solves would have exceeded the
+filter's time budget (--budget-us; the run itself has no budget so every time is measured).
 The issue's goal: filter p99 < 500 us. Not a test.
 """
 
@@ -80,13 +82,14 @@ def main() -> None:
     n = cfg.n
     print(f"{cfg.name}: {len(pm.active_pairs)} active pairs, clearance {cfg.safety.self_collision_clearance_m} m, "
           f"support margin {cfg.safety.support_margin_m} m; {args.iters} ticks per scenario after 200 warm-up")
-    print(f"{'scenario':<44} {'p50 us':>7} {'p99 us':>7} {'max us':>7} {'solved':>6} {'osqp p50/p99':>13} "
-          f"{'scans':>5} {'>budget':>7}  verdicts")
+    print(f"{'scenario':<44} {'p50 us':>7} {'p99 us':>7} {'max us':>7} {'cpu p50/p99':>12} {'solved':>6} "
+          f"{'osqp p50/p99':>13} {'scans':>5} {'>budget':>7}  verdicts")
     for name, mode, q0, amp, freq, off, err in _scenarios(cfg, rng):
         filt = OsqpFilter(cfg, pm, time_budget_s=None)
         phase = rng.uniform(0, 2 * np.pi, n)
         lo, hi = cfg.q_lower + 0.02, cfg.q_upper - 0.02
         ts = np.empty(args.iters)
+        cpu = np.empty(args.iters)
         osqp_t = []
         codes: dict[str, int] = {}
         st = RobotState.zeros(n)
@@ -100,11 +103,14 @@ def main() -> None:
             if i == 0:
                 scans0 = filt.context.scans
             n0 = filt.solves
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             v = filt.check(st, cmd, mode)
             dt = time.perf_counter() - t0
+            dc = time.thread_time() - c0
             if i >= 0:
                 ts[i] = dt
+                cpu[i] = dc
                 code = "none" if v is None else v.code
                 codes[code] = codes.get(code, 0) + 1
                 if filt.solves > n0:
@@ -113,10 +119,11 @@ def main() -> None:
                     print(f"    {v.code}: {v.message}")
         gc.enable()
         p50, p99 = np.percentile(ts, [50, 99]) * 1e6
+        c50, c99 = np.percentile(cpu, [50, 99]) * 1e6
         o = (np.percentile(osqp_t, [50, 99]) * 1e6) if osqp_t else (np.nan, np.nan)
         over = int((np.asarray(osqp_t) * 1e6 > args.budget_us).sum())
-        print(f"{name:<44} {p50:7.0f} {p99:7.0f} {ts.max() * 1e6:7.0f} {len(osqp_t):6d} {o[0]:6.0f}/{o[1]:<6.0f} "
-              f"{filt.context.scans - scans0:5d} {over:7d}  {codes}")
+        print(f"{name:<44} {p50:7.0f} {p99:7.0f} {ts.max() * 1e6:7.0f} {c50:5.0f}/{c99:<6.0f} {len(osqp_t):6d} "
+              f"{o[0]:6.0f}/{o[1]:<6.0f} {filt.context.scans - scans0:5d} {over:7d}  {codes}")
 
 
 if __name__ == "__main__":

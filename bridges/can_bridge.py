@@ -38,7 +38,6 @@ from gvhc_runtime.records import BasePose, JointCommand, RobotState
 from gvhc_runtime.robot_config import format_validation_error, load_yaml
 
 FAULT_NO_REPLY = 1 << 8  # above the motor's own 8-bit error code
-_FIELDS = ("q", "dq", "tau", "kp", "kd")  # JointCommand.packed rows
 
 
 class _Strict(BaseModel):

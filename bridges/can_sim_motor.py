@@ -4,11 +4,12 @@
 ``CanBridge`` in the same process) and a background thread that
 
 * integrates a 1-DoF rotor, ``J ddq = tau - b dq``, in fixed steps of ``dt`` (semi-implicit Euler) so that
-  simulated time follows wall time (lazily: up to the instant of each received frame or observation); in motor mode ``tau = clamp(kp (q* - q) + kd (dq* - dq) + tau_ff,
-  +-torque_limit)`` from the latest decoded command, recomputed every step (as the driver's current loop
-  does); outside motor mode ``tau = 0``;
+  simulated time follows wall time (lazily: up to the instant of each received frame or observation);
+  in motor mode ``tau = clamp(kp (q* - q) + kd (dq* - dq) + tau_ff, +-torque_limit)`` from the latest
+  decoded command, recomputed every step (as the driver's current loop does); outside motor mode
+  ``tau = 0``;
 * answers every frame addressed to its CAN id (commands and the special frames) with one reply frame on
-  ``host_id`` carrying the state at that instant, as the Mini-Cheetah firmware does;
+  ``host_id`` carrying the state at that instant (MIT-mode drivers answer frames, they do not stream);
 * enters / exits motor mode and zeroes its position on the special frames.
 
 For tests it records what it decoded (``commands``), the true state behind each reply (``replies``), and

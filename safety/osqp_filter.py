@@ -17,7 +17,7 @@ Two steps, kept apart so the problem can be tested without the solver:
                                  joint limits shrunk by ``soft_limit_margin_rad``; ``torque_bounds``
                                  (kp (x - q) + kd (dq* - dq) + tau within +-effort); the rate bound
                                  |x - q_prev_target| <= ``max_target_step_rad``
-  ``collision:<a>/<b>``   K      d + grad . (x - q_meas) >= ``self_collision_clearance_m``
+  ``collision:<a>/<b>``   K      d + grad . (x - q_meas) >= ``self_collision_clearance_m`` + a margin
   ``support:edge<i>``     S      CoM ground projection inside the support polygon by ``support_margin_m``
   ======================  =====  ======================================================================
 
@@ -378,21 +378,26 @@ class QpContext:
       inside their hull: conservative, exact), else, and every ``polygon_refresh`` ticks, the hull and its
       reduction are recomputed (~40 us).
 
-    n_collision_rows, n_support_rows: K and S. near_m [m]: pairs closer than clearance + near_m at the
-    measured pose get a row. contact_tol_m [m]: a foot is in contact when its lowest point is this close to
+    n_collision_rows, n_support_rows: K and S. clearance_margin_m [m]: the collision rows keep
+    ``clearance + clearance_margin_m`` (the cfg's clearance is what ``SelfCollisionRule`` enforces on the true
+    distance; the margin absorbs the first-order error, a few mm, so the two rules do not fight).
+    near_m [m]: pairs closer than that + near_m at the measured pose get a row. contact_tol_m [m]: a foot is in contact when its lowest point is this close to
     the lowest foot point. max_candidates: default 2 K. Not thread-safe (the model's ``pin.Data``, memos).
     """
 
     def __init__(self, model: PinModel, *, n_collision_rows: int = 12, n_support_rows: int = 8,
-                 near_m: float = 0.03, contact_tol_m: float = 0.02, polygon_refresh: int = 500,
-                 max_candidates: int | None = None) -> None:
+                 clearance_margin_m: float = 0.005, near_m: float = 0.03, contact_tol_m: float = 0.02,
+                 polygon_refresh: int = 500, max_candidates: int | None = None) -> None:
         if not near_m >= 0.0 or not contact_tol_m >= 0.0:
             raise QpBuildError(f"near_m {near_m}, contact_tol_m {contact_tol_m}: expected >= 0")
         if polygon_refresh < 1:
             raise QpBuildError(f"polygon_refresh {polygon_refresh}: expected >= 1")
+        if not math.isfinite(clearance_margin_m):
+            raise QpBuildError(f"clearance_margin_m {clearance_margin_m}: expected a finite length [m]")
         self.model = model
         self.layout = QpLayout(model.cfg.n, n_collision_rows, n_support_rows)
         self.near_m = near_m
+        self.clearance_margin_m = float(clearance_margin_m)
         self.contact_tol_m = contact_tol_m
         self.polygon_refresh = int(polygon_refresh)
         self.max_candidates = 2 * n_collision_rows if max_candidates is None else int(max_candidates)
@@ -629,7 +634,7 @@ def build_qp(
     no_driven = not driven.any()
 
     # Collision rows.
-    clearance = s.self_collision_clearance_m
+    clearance = s.self_collision_clearance_m + ctx.clearance_margin_m
     pairs: list[tuple[str, str]] = []
     dist = np.empty(0)
     dropped = 0
@@ -723,7 +728,7 @@ class OsqpFilter:
         time_budget_s: an OSQP update + solve slower than this gives DAMP ``"osqp_slow"``; it is OSQP's own
             time limit too. Only the solver call counts (building and checking the QP is not timed). None: no
             budget.
-        n_collision_rows, n_support_rows, near_m, contact_tol_m: see :class:`QpContext`.
+        n_collision_rows, n_support_rows, clearance_margin_m, near_m, contact_tol_m: see :class:`QpContext`.
         eps: OSQP eps_abs = eps_rel. tighten_m [m]: the collision and support rows are solved this much
             tighter than built, so OSQP's residual still leaves the result inside the built rows.
         feas_tol: a solution violating a built row by more than this counts as not converged (DAMP).
@@ -748,6 +753,7 @@ class OsqpFilter:
         time_budget_s: float | None = 0.5e-3,
         n_collision_rows: int = 12,
         n_support_rows: int = 8,
+        clearance_margin_m: float = 0.005,
         near_m: float = 0.03,
         contact_tol_m: float = 0.02,
         eps: float = 1e-4,
@@ -767,7 +773,8 @@ class OsqpFilter:
         self.cfg = cfg
         self.model = model
         self.context = QpContext(model, n_collision_rows=n_collision_rows, n_support_rows=n_support_rows,
-                                 near_m=near_m, contact_tol_m=contact_tol_m)
+                                 clearance_margin_m=clearance_margin_m, near_m=near_m,
+                                 contact_tol_m=contact_tol_m)
         self.layout = lay = self.context.layout
         self.time_budget_s = time_budget_s
         self.tighten_m = tighten_m

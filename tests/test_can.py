@@ -228,7 +228,7 @@ def test_missing_bus_is_a_bridge_error(channel: str) -> None:
 
 
 def test_motor_that_never_replies_names_it(channel: str) -> None:
-    cfg = rig_config(channel, startup_timeout_s=0.15)
+    cfg = rig_config(channel, startup_timeout_s=0.3)
     only_first = SimMotor(1, cfg.motors[0].ranges.to_ranges(), channel=channel).start()
     try:
         t0 = time.perf_counter()
@@ -236,7 +236,7 @@ def test_motor_that_never_replies_names_it(channel: str) -> None:
             CanBridge(cfg)
         assert time.perf_counter() - t0 < 1.0
         msg = str(ei.value)
-        assert "right_knee_joint (can id 2, slot 9) never replied within 0.15 s" in msg, msg
+        assert "right_knee_joint (can id 2, slot 9) never replied within 0.3 s" in msg, msg
         assert "left_knee_joint" not in msg
         # the motor that did answer was taken out of motor mode again
         deadline = time.perf_counter() + 1.0

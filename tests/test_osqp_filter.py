@@ -25,6 +25,7 @@ from safety.support import point_in_polygon_margin, support_polygon
 from safety.verdict import Level
 
 CLEARANCE = -0.02  # capsules over-approximate the links: a little penetration allowed (the shipped config: -0.06)
+ROW_CLEARANCE = CLEARANCE + 0.005  # what the collision rows keep: the filter's default clearance_margin_m
 SUPPORT_MARGIN = 0.02
 TOL = 1e-6  # on the linearized rows after filtering [m or rad]
 FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -151,10 +152,10 @@ def test_build_qp_shapes_labels_and_fixed_pattern(cfg, pm):
         tuple(f"support:edge{i}" for i in range(p_stand.n_edges))
     dj = pm.distance_jacobians(q_arm, list(p_stand.pairs))
     np.testing.assert_allclose(p_stand.coupling[:k], dj.gradient)
-    np.testing.assert_allclose(p_stand.l[n:n + k], CLEARANCE - dj.distance + dj.gradient @ q_arm)
-    assert np.all(dj.distance < CLEARANCE + ctx.near_m)
+    np.testing.assert_allclose(p_stand.l[n:n + k], ROW_CLEARANCE - dj.distance + dj.gradient @ q_arm)
+    assert np.all(dj.distance < ROW_CLEARANCE + ctx.near_m)
     # every pair within the window at the measured pose has a row (checked against a full scan)
-    within = {(a, b) for a, b, _ in pm.self_collision(q_arm, CLEARANCE + ctx.near_m).below}
+    within = {(a, b) for a, b, _ in pm.self_collision(q_arm, ROW_CLEARANCE + ctx.near_m).below}
     assert within == set(p_stand.pairs)
 
 
@@ -369,7 +370,9 @@ def test_targets_beyond_joint_and_torque_limits_are_projected(cfg, pm, filt, see
        elbow=st.floats(-0.1, 0.1), mode=st.sampled_from([Mode.RUN, Mode.STAND]))
 def test_arm_commanded_into_the_torso_is_stopped(cfg, pm, filt, roll, push, pitch, elbow, mode):
     """Measured a few cm from the torso, commanded into it: the filtered target satisfies the linearized
-    rows, and the TRUE distance improves, to within a few mm of the clearance (first order)."""
+    rows, and the TRUE distance improves, to the clearance itself: the rows' 5 mm margin covers the
+    first-order error of these modest violations, so SelfCollisionRule (true distance >= clearance) would
+    not damp the filtered command."""
     q = _arm(cfg, roll, left_shoulder_pitch_joint=0.2 + pitch)
     target = q.copy()
     target[cfg.index_of("left_shoulder_roll_joint")] -= push
@@ -381,19 +384,19 @@ def test_arm_commanded_into_the_torso_is_stopped(cfg, pm, filt, roll, push, pitc
     filt.reset()
     v = filt.check(state, cmd, mode)
     p = filt.last_problem
-    if v is None:  # the linearized rows already held: then the true distance is fine to first order too
-        assert d_in >= CLEARANCE - 0.005
+    if v is None:  # the linearized rows already held (with the margin): the true distance is fine too
+        assert d_in >= CLEARANCE
         return
     assert v.level == Level.CLAMPED, v.message
     x = cmd.q
     _assert_limits(cfg, state, cmd_in, x, ref=state.q)
-    _assert_collision_rows(pm, state, x, p.pairs, CLEARANCE)
+    _assert_collision_rows(pm, state, x, p.pairs, ROW_CLEARANCE)
     assert p.violation(x).max() <= TOL
     d_out = pm.self_collision(x).min_distance
     assert d_out >= min(d_in, CLEARANCE) - 1e-9  # no worse than commanded
     if d_in < CLEARANCE:
         assert d_out > d_in
-    assert d_out >= CLEARANCE - 0.005  # modest violation: the linearization is good to a few mm
+    assert d_out >= CLEARANCE
 
 
 def test_arm_into_torso_values_and_labels(cfg, pm, filt):
@@ -407,7 +410,7 @@ def test_arm_into_torso_values_and_labels(cfg, pm, filt):
     assert v.values["active_collision"] >= 1 and v.values["solved"] == 1.0
     assert "collision:" in v.message and "left_shoulder_roll_joint" in v.joints
     assert pm.self_collision(target).min_distance < CLEARANCE - 0.01
-    assert pm.self_collision(cmd.q).min_distance >= CLEARANCE - 0.003
+    assert pm.self_collision(cmd.q).min_distance >= CLEARANCE
     labels = filt.last_problem.binding(cmd.q, 1e-6, 2.5e-3)
     assert any(lab.startswith("collision:") and "torso_collision" in lab for lab in labels)
 
@@ -541,7 +544,7 @@ def test_layer_integration_clamps_with_a_verdict(cfg, pm):
     out, verdicts = layer.filter(_state(cfg, q), _cmd(cfg, _arm(cfg, -0.3)), Mode.RUN)
     codes = [v.code for v in verdicts]
     assert "osqp_filter" in codes and out.kp.any()
-    assert pm.self_collision(out.q).min_distance >= CLEARANCE - 0.003
+    assert pm.self_collision(out.q).min_distance >= CLEARANCE
 
 
 def test_after_the_layer_clamps_the_filter_has_nothing_to_add(cfg, pm):
@@ -602,4 +605,4 @@ def test_locked_joints_variant(cfg):
     p = f.last_problem
     assert not p.coupling[:, c23.locked_mask].any()
     clearance = c23.safety.self_collision_clearance_m
-    assert pm23.self_collision(cmd.q).min_distance >= clearance - 0.005 > pm23.self_collision(target).min_distance
+    assert pm23.self_collision(cmd.q).min_distance >= clearance > pm23.self_collision(target).min_distance
