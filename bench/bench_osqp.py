@@ -9,7 +9,8 @@ the measured pose plus an offset:
 
 * feasible STAND: standing at the default pose, a = 0.02 rad, f = 0.5 Hz, 5 mrad PD error (fast path).
 * feasible RUN (gait-like): hip pitch / knee / ankle pitch a = 0.25 rad at 1 Hz, other leg joints 0.04,
-  arms and waist 0.1, 20 mrad PD error (fast path; the legs' motion forces collision rescans now and then).
+  arms and waist 0.1, 20 mrad PD error (fast path; as the legs move, pairs that may have come near are
+  re-evaluated, with their Jacobians when they are).
 * limits only, RUN: three joints commanded past their torque bound (the box projection is exact: no solve).
 * collision, RUN: the left arm measured ~4.5 cm into the torso capsule and commanded further in (OSQP).
 * support, STAND: both ankles commanded forward, moving the CoM past the toes (OSQP).
@@ -19,7 +20,8 @@ same by this thread's CPU clock (``time.thread_time``: what the code costs, with
 processes took the core: on a shared machine the two differ), the ticks that ran OSQP and OSQP's own
 update + solve time (wall), the full collision rescans, and how many solves would have exceeded the
 filter's time budget (--budget-us; the run itself has no budget so every time is measured).
-The issue's goal: filter p99 < 500 us. Not a test.
+The garbage collector is off while timing, as in the runtime loop. The issue's goal: filter p99 < 500 us.
+Not a test.
 """
 
 from __future__ import annotations

@@ -95,6 +95,8 @@ class VirtualG1Stats:
     zero_torque_since_t: float | None = None
     t: float = 0.0
     max_lateness_s: float = 0.0
+    stalls: int = 0  # times this process fell a whole period behind the wall clock
+    stalled_s: float = 0.0
     events: list = field(default_factory=list)
 
 
@@ -181,7 +183,8 @@ class VirtualG1:
         period = 1.0 / rate_hz
         clock = WallClock()
         st = self.stats
-        k = 0
+        k = 0  # simulated ticks; sim time is k * period
+        skipped = 0  # wall-clock periods lost to stalls of this process
         next_status = 0.0
         # as in the runtime loop: no cyclic-GC pauses inside a tick (everything per tick is acyclic)
         gc.collect()
@@ -189,7 +192,7 @@ class VirtualG1:
         gc.disable()
         try:
             while not self._stop and (duration_s is None or k * period < duration_s):
-                late = clock.wait_until(k * period)
+                late = clock.wait_until((k + skipped) * period)
                 if k > 250:  # after the first half second (imports, discovery)
                     st.max_lateness_s = max(st.max_lateness_s, late)
                 t = k * period
@@ -215,9 +218,15 @@ class VirtualG1:
                     next_status = t + 0.05
                     gc.collect(0)
                 k += 1
-                behind = clock.now() - k * period
-                if behind > period:  # catch up on physics, do not burst stale states
-                    k += int(behind // period)
+                behind = clock.now() - (k + skipped) * period
+                if behind > period:
+                    # this process was stalled (on a shared VM the hypervisor does that for 10-100 ms): the
+                    # simulated world stalls with it instead of jumping ahead under a stale command, so a
+                    # dry run measures the runtime, not the host. The stall shows up as missing states.
+                    skip = int(behind // period)
+                    skipped += skip
+                    st.stalls += 1
+                    st.stalled_s += skip * period
         finally:
             gc.unfreeze()
             gc.enable()

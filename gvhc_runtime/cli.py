@@ -37,7 +37,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         command=parse_command(a.command), duration_s=a.duration, lockstep=a.lockstep, tick_dt=1.0 / a.rate,
         physics_dt=a.physics_dt, pd_model=a.pd_model, initial_pose=a.initial_pose, schedule=a.schedule,
         log=a.log, status=a.status if a.status is not None else sys.stderr.isatty(), wire=wire,
-        operator=a.operator,
+        operator=a.operator, watchdog_ticks=a.watchdog_ticks, osqp_filter=a.osqp_filter,
     )
     if a.log is not None and not a.log.parent.is_dir():
         raise GvhcError(f"--log {a.log}: directory {a.log.parent} does not exist")
@@ -146,6 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--shadow", action="store_true", help="dds/zenoh: compute and log commands, publish nothing")
     r.add_argument("--no-crc-check", action="store_true", help="accept states with a bad CRC")
     r.add_argument("--sim-ground-truth", action="store_true", help="read the virtual G1's ground truth")
+    r.add_argument("--watchdog-ticks", type=int, help="ticks without fresh state before damping (default: robot config)")
+    r.add_argument("--osqp-filter", action="store_true", help="project commands onto the linearized constraints (OSQP)")
     r.add_argument("--log", type=Path, help="MCAP log file to write")
     r.add_argument("--summary-json", type=Path, help="write the run summary here")
     r.add_argument("--status", dest="status", action="store_true", default=None, help="live status line")

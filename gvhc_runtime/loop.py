@@ -121,6 +121,7 @@ class LoopStats:
     """Per-tick arrays, sized once; the summary is computed from them at the end."""
 
     n: int
+    t_sched: np.ndarray = field(init=False)  # scheduled time of each tick since the start [s]
     lateness_s: np.ndarray = field(init=False)
     compute_s: np.ndarray = field(init=False)
     policy_tick: np.ndarray = field(init=False)
@@ -135,6 +136,7 @@ class LoopStats:
     skipped: int = 0
 
     def __post_init__(self) -> None:
+        self.t_sched = np.zeros(self.n)
         self.lateness_s = np.zeros(self.n)
         self.compute_s = np.zeros(self.n)
         self.policy_tick = np.zeros(self.n, dtype=bool)
@@ -295,6 +297,7 @@ class Runtime:
                                     action=self.policy.last_action if ran else None, base=gt)
                 if self.machine.transitions:
                     self._drain_transitions()
+                st.t_sched[i] = deadline - t_start
                 st.lateness_s[i] = late
                 st.compute_s[i] = compute
                 st.policy_tick[i] = ran
@@ -388,7 +391,9 @@ class Runtime:
             "fell": fell,
             "min_base_height_m": float(np.nanmin(z)) if has_gt else None,
             "mean_forward_speed_mps": float(np.mean(speed)) if has_gt and speed.size else None,
-            "run_time_s": float(run.sum() * self.tick_dt),
+            # wall time spent in RUN, skipped ticks included (each tick lasts until the next one ran)
+            "run_time_s": float(np.sum(np.diff(np.append(st.t_sched[:n], st.t_sched[n - 1] + self.tick_dt))[run]))
+            if n else 0.0,
             "final_mode": Mode(int(st.mode[n - 1])).name if n else None,
             "exit_reason": self.exit_reason,
             "alerts": len(self.alerts),

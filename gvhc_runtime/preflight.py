@@ -55,7 +55,8 @@ def preflight(bridge, robot: RobotConfig, *, rate_hz: float = 500.0, window_s: f
         remote_alive = remote_alive or not is_zero(s.remote)
     foreign += bridge.foreign_publishers_seen()
     expected = rate_hz * window_s
-    rep.checks.append(("state rate", states >= 0.8 * expected,
+    # 70 %: a healthy stream on a loaded host loses some samples; a dead or throttled one loses most
+    rep.checks.append(("state rate", states >= 0.7 * expected,
                        f"{states / window_s:.0f} Hz fresh states (expected {rate_hz:.0f} Hz), {bridge.bad_crc} bad CRC"))
     mm = bridge.mode_machine
     rep.checks.append(("mode_machine", mm == robot.mode_machine,

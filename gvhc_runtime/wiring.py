@@ -38,6 +38,8 @@ class RunOptions:
     status: bool = False
     wire: WireOptions | None = None  # for --bridge dds / zenoh
     operator: str = "schedule"  # schedule | remote
+    watchdog_ticks: int | None = None  # override the robot config's safety.watchdog_ticks
+    osqp_filter: bool = False  # the optional OSQP command filter (see safety/osqp_filter.py)
 
 
 @dataclass(slots=True)
@@ -54,7 +56,7 @@ class WireOptions:
     shadow: bool = False  # run everything, publish nothing
     check_crc: bool = True
     sim_ground_truth: bool = False  # the virtual G1 publishes its ground truth for evaluation
-    preflight_s: float = 0.5
+    preflight_s: float = 1.0
 
 
 def parse_command(items: list[str] | str | None) -> tuple[float, float, float]:
@@ -142,6 +144,11 @@ def build_run(opts: RunOptions) -> Run:
     from safety.pin_model import PinModel
 
     robot = load_robot_config(opts.robot)
+    if opts.watchdog_ticks is not None:
+        if opts.watchdog_ticks < 1:
+            raise ConfigError(f"--watchdog-ticks {opts.watchdog_ticks}: expected >= 1")
+        safety_cfg = robot.safety.model_copy(update={"watchdog_ticks": opts.watchdog_ticks})
+        robot = robot.model_copy(update={"safety": safety_cfg})
     schedule = parse_schedule(opts.schedule)
     policy = load_policy(robot, opts.policy, opts.policy_config) if opts.policy else None
     if opts.operator not in ("schedule", "remote"):
@@ -175,6 +182,11 @@ def build_run(opts: RunOptions) -> Run:
         pin_model = PinModel(robot)
         rules = [SelfCollisionRule(pin_model, robot.safety.self_collision_clearance_m),
                  BalanceRule(pin_model, robot.safety.support_margin_m, standing=lambda: stand.done)]
+        if opts.osqp_filter:
+            from safety.osqp_filter import OsqpFilter
+
+            # first, so the rules after it check the corrected command as a backstop
+            rules.insert(0, OsqpFilter(robot, pin_model))
         log = None
         if opts.log is not None:
             from gvhc_runtime.log_writer import McapLogWriter

@@ -34,7 +34,8 @@ Two steps, kept apart so the problem can be tested without the solver:
   exact optimum and no solver is needed; else OSQP solves. Either way the driven slots are written back and
   the verdict is CLAMPED, code ``"osqp_filter"``. Contradictory bounds, an infeasible or unconverged QP give
   DAMP ``"osqp_infeasible"``; a solve over the time budget DAMP ``"osqp_slow"`` (the layer then replaces
-  the command by damping).
+  the command by damping). ``check`` never raises: a malformed input is DAMP ``"osqp_bad_input"`` (from
+  :class:`QpBuildError`, which :func:`build_qp` raises), any other failure DAMP ``"osqp_error"``.
 
 Linearizations, about the measured configuration and re-done every tick:
 
@@ -365,14 +366,15 @@ class QpContext:
     """What :func:`build_qp` needs beyond the tick's inputs: the layout, the model's index maps, and memos
     that only save time (the results stay exact, or conservative where said):
 
-    * Collision scan. Each pair's distance is known exactly at some pose (first a full scan, ~65 us: a
-      Python loop over the 469 results). A rigorous bound says which pairs may have come near since:
-      ``d(q) >= d(q_ref) - W |q - q_ref|``, W (pairs, n) [m/rad] the largest distance from each joint to
-      the geom it moves relative to the other geom of the pair (joints that move both do not change their
-      distance; a point at most R from a revolute joint's origin moves at most R |dq|). Only the pairs the
-      bound cannot rule out are evaluated exactly (coal, ~1.5 us each) and their reference is renewed; when
-      more than ``max_candidates`` are in doubt, a full scan. The commanded pose is checked the same way
-      (from the measured distances, memoized on the target).
+    * Collision scan. Each pair's distance is known exactly at some earlier tick (first a full scan, ~65 us:
+      a Python loop over the 469 results). A rigorous bound says which pairs may have come near since:
+      ``d(q) >= d(q_ref) - W |q - q_ref|`` and ``|q - q_ref|`` <= the joints' path since then, summed tick
+      by tick (one (pairs, n) matvec per tick). W [m/rad] is the largest distance from each joint to the geom
+      it moves relative to the other geom of the pair (joints that move both do not change their distance;
+      a point at most R from a revolute joint's origin moves at most R |dq|). Only the pairs the bound
+      cannot rule out are evaluated exactly (by the caller's ``distance_jacobians``, or coal ~1.5 us each
+      when many) and their reference is renewed; when more than ``max_candidates`` are in doubt, a full scan.
+      The commanded pose is checked the same way (from the measured distances, memoized on the target).
     * Support polygon: which foot points make the reduced polygon is remembered; while those points still
       form a strictly convex CCW polygon it is used as is (a convex polygon on a subset of the points lies
       inside their hull: conservative, exact), else, and every ``polygon_refresh`` ticks, the hull and its
@@ -381,8 +383,10 @@ class QpContext:
     n_collision_rows, n_support_rows: K and S. clearance_margin_m [m]: the collision rows keep
     ``clearance + clearance_margin_m`` (the cfg's clearance is what ``SelfCollisionRule`` enforces on the true
     distance; the margin absorbs the first-order error, a few mm, so the two rules do not fight).
-    near_m [m]: pairs closer than that + near_m at the measured pose get a row. contact_tol_m [m]: a foot is in contact when its lowest point is this close to
-    the lowest foot point. max_candidates: default 2 K. Not thread-safe (the model's ``pin.Data``, memos).
+    near_m [m]: pairs closer than that + near_m at the measured pose get a row. contact_tol_m [m]: a foot
+    is in contact when its lowest point is this close to the lowest foot point. polygon_refresh: ticks
+    between polygon recomputations. max_candidates: default 2 K. Not thread-safe (the model's ``pin.Data``,
+    the memos); one context per robot stream of ticks.
     """
 
     def __init__(self, model: PinModel, *, n_collision_rows: int = 12, n_support_rows: int = 8,
@@ -417,8 +421,9 @@ class QpContext:
         self.motion_bound = _pair_motion_bound(model)  # W (pairs, n) [m/rad]
         self._pair_index = {p: k for k, p in enumerate(model.active_pairs)}
         self.scans = 0  # full collision scans so far
-        self._q_ref: np.ndarray | None = None  # (pairs, n) pose at which each pair's distance was last known
-        self._d_ref: np.ndarray | None = None  # (pairs,) that distance
+        self._d_ref: np.ndarray | None = None  # (pairs,) each pair's distance when last known exactly
+        self._used = np.zeros(0)  # (pairs,) W |dq| summed over the ticks since then: d >= d_ref - used
+        self._q_last = np.zeros(model.cfg.n)  # the measured joints of the last tick
         self._target_key: bytes | None = None
         self._target_below: list[tuple[str, str]] = []
         self._poly_idx: np.ndarray | None = None  # which foot points make the reduced polygon
@@ -430,15 +435,15 @@ class QpContext:
         """Every active pair's distance at q (~65 us), which becomes every pair's reference."""
         d = self.model.pair_distances(q)
         self._d_ref = d.copy()
-        self._q_ref = np.broadcast_to(q, self._q_ref.shape).copy() if self._q_ref is not None else \
-            np.tile(q, (len(d), 1))
+        self._used = np.zeros(len(d))
+        self._q_last = q.copy()
         self.scans += 1
         return d
 
     def observe_idx(self, idx: np.ndarray, d: np.ndarray, q: np.ndarray) -> None:
-        """Active pairs idx have distances d (exact) at joint pose q: renew their references."""
+        """Active pairs idx have distances d (exact) at the joint pose q of this tick: renew their references."""
         self._d_ref[idx] = d
-        self._q_ref[idx] = q
+        self._used[idx] = 0.0
 
     def observe(self, pairs: list[tuple[str, str]], d: np.ndarray, q: np.ndarray) -> None:
         """As :meth:`observe_idx`, by (geom_a, geom_b) in ``PinModel.active_pairs`` order."""
@@ -464,7 +469,10 @@ class QpContext:
         if self._d_ref is None:
             lb = self._scan(q_meas)
         else:
-            lb = self._d_ref - np.einsum("ij,ij->i", w, np.abs(q_meas - self._q_ref))
+            # |q - q_ref| <= the path length since q_ref: accumulate W |step| per tick (one matvec)
+            self._used += w @ np.abs(q_meas - self._q_last)
+            self._q_last[:] = q_meas
+            lb = self._d_ref - self._used
             cand = np.flatnonzero(lb < window)
             if len(cand) > self.max_candidates:
                 lb = self._scan(q_meas)
@@ -812,21 +820,28 @@ class OsqpFilter:
 
     # -- the model-rule interface --------------------------------------------------------------------------
     def check(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Verdict | None:
-        """None: cmd satisfies every row, untouched. CLAMPED: cmd.q changed in place. DAMP: see module doc."""
+        """None: cmd satisfies every row, untouched. CLAMPED: cmd.q changed in place. DAMP: see module doc.
+
+        Never raises (``SafetyLayer.filter`` runs outside the loop's exception guard): malformed input gives
+        DAMP ``"osqp_bad_input"``, any other failure (solver, model) DAMP ``"osqp_error"``, cmd untouched.
+        """
         if not (cmd.kp > 0.0).any():
             self.sent(cmd)
             return None
+        q_in = cmd.q.copy()
         try:
             prob = build_qp(state, cmd, mode, self.model, self.cfg, self.rate_reference(state), context=self.context)
+            self.last_problem = prob
+            viol = prob.violation(prob.x_ref)
+            if viol.max() <= 0.0:
+                self.sent(cmd)
+                return None
+            verdict = self.apply(prob, cmd, viol)
         except QpBuildError as e:
-            self._prev_driven[:] = False
-            return Verdict(Level.DAMP, "osqp_bad_input", f"OSQP filter could not build its problem: {e}")
-        self.last_problem = prob
-        viol = prob.violation(prob.x_ref)
-        if viol.max() <= 0.0:
-            self.sent(cmd)
-            return None
-        verdict = self.apply(prob, cmd, viol)
+            verdict = Verdict(Level.DAMP, "osqp_bad_input", f"OSQP filter could not build its problem: {e}")
+        except Exception as e:  # noqa: BLE001 - a safety rule's own failure becomes damping, with the reason
+            np.copyto(cmd.q, q_in)
+            verdict = Verdict(Level.DAMP, "osqp_error", f"OSQP filter failed: {type(e).__name__}: {e}")
         if verdict is not None and verdict.level >= Level.DAMP:
             self._prev_driven[:] = False
         else:

@@ -606,3 +606,18 @@ def test_locked_joints_variant(cfg):
     assert not p.coupling[:, c23.locked_mask].any()
     clearance = c23.safety.self_collision_clearance_m
     assert pm23.self_collision(cmd.q).min_distance >= clearance > pm23.self_collision(target).min_distance
+
+
+def test_an_internal_failure_is_a_damp_verdict_not_an_exception(cfg, pm):
+    f = OsqpFilter(cfg, pm, time_budget_s=None)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("solver exploded")
+
+    f._osqp.run = broken
+    q = _arm(cfg, -0.1)
+    cmd = _cmd(cfg, _arm(cfg, -0.3))
+    before = cmd.q.copy()
+    v = f.check(_state(cfg, q), cmd, Mode.RUN)
+    assert v.level == Level.DAMP and v.code == "osqp_error" and "solver exploded" in v.message
+    np.testing.assert_array_equal(cmd.q, before)
