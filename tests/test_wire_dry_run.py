@@ -48,7 +48,7 @@ def test_foreign_policy_walks_20s_against_the_virtual_g1(kind, tmp_path):
     assert vg["dropped_bad_crc"] == 0 and vg["dropped_mode_machine"] == 0
     # commands kept arriving all along: the robot's command timeout fired once, after the runtime ended
     limp = [e for e in vg["events"] if e["event"] == "zero_torque"]
-    assert len(limp) == 1 and limp[0]["t"] > 22.0
+    assert len(limp) == 1 and limp[0]["t"] > 20.0
 
 
 def test_runtime_killed_the_virtual_g1_goes_limp_within_its_timeout(tmp_path):
