@@ -9,7 +9,6 @@ CDR bytes DDS would put on the wire. Loopback-safe defaults: DDS with unicast di
 from __future__ import annotations
 
 import os
-import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Literal, Protocol
 
@@ -134,22 +133,23 @@ def zenoh_config(ep: ZenohEndpoints):
 
 
 class _ZenohLatest:
-    def __init__(self, type_: type) -> None:
+    """Samples wait in a Rust-side ring (newest kept); taking them needs no Python callback, so reception
+    never waits for the GIL (a busy Python thread would delay a callback by up to 5 ms)."""
+
+    def __init__(self, subscriber, type_: type) -> None:
+        self._sub = subscriber
         self._type = type_
-        self._lock = threading.Lock()
-        self._bytes: bytes | None = None
         self.count = 0
 
-    def on_sample(self, sample) -> None:  # zenoh's thread
-        b = sample.payload.to_bytes()
-        with self._lock:
-            self._bytes = b
-            self.count += 1
-
     def take(self) -> Any | None:
-        with self._lock:
-            b, self._bytes = self._bytes, None
-        return None if b is None else self._type.deserialize(b)
+        last = None
+        while True:
+            s = self._sub.try_recv()
+            if s is None:
+                break
+            last = s
+            self.count += 1
+        return None if last is None else self._type.deserialize(last.payload.to_bytes())
 
 
 class ZenohTransport:
@@ -176,10 +176,10 @@ class ZenohTransport:
     def subscribe(self, topic: str, type_: type, *, foreign_only: bool = False) -> Latest:
         import zenoh
 
-        latest = _ZenohLatest(type_)
         origin = zenoh.Locality.REMOTE if foreign_only else zenoh.Locality.ANY
-        self._decl.append(self._session.declare_subscriber(topic, latest.on_sample, allowed_origin=origin))
-        return latest
+        sub = self._session.declare_subscriber(topic, zenoh.handlers.RingChannel(4), allowed_origin=origin)
+        self._decl.append(sub)
+        return _ZenohLatest(sub, type_)
 
     def put_bytes(self, key: str, payload: bytes) -> None:
         self._session.put(key, payload)

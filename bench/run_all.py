@@ -1,0 +1,38 @@
+"""`make bench`: every benchmark, one after the other, figures printed (medians and percentiles).
+
+The machine is noisy (a shared 2-core VM): compare ratios within one run, not absolute numbers across runs.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCHES = [
+    ("runtime: tick compute, ONNX, lockstep speed vs a bare loop, start-up, memory", ["bench/bench_runtime.py"]),
+    ("safety: full check set per tick", ["bench/bench_safety.py"]),
+    ("safety: OSQP filter", ["bench/bench_osqp.py"]),
+    ("safety: Pinocchio model", ["bench/bench_pin.py"]),
+    ("log: MCAP writer", ["bench/bench_log.py"]),
+    ("wire: encode + CRC", ["bench/bench_wire.py"]),
+    ("wire: round trips and 60 s against the virtual G1", ["bench/bench_roundtrip.py"]),
+    ("CAN: MIT-mode codec and virtual bus", ["bench/bench_can.py"]),
+]
+
+
+def main() -> int:
+    failed = []
+    for title, args in BENCHES:
+        print(f"\n### {title}", flush=True)
+        rc = subprocess.run([sys.executable, *args], cwd=ROOT).returncode
+        if rc != 0:
+            failed.append(title)
+    if failed:
+        print(f"\nbenchmarks that failed: {', '.join(failed)}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
