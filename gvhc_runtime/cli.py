@@ -45,8 +45,8 @@ def cmd_run(a: argparse.Namespace) -> int:
     summary: dict = {}
     try:
         run.runtime.run(opts.duration_s)
-    except KeyboardInterrupt:
-        run.runtime.stop_with_damping("operator interrupt (Ctrl-C)")
+    except KeyboardInterrupt:  # the loop already sent damping for several ticks on its way out
+        run.runtime.exit_reason = "operator interrupt (Ctrl-C)"
     finally:
         st = run.runtime.stats
         startup = (st.first_tick_wall - _process_start()) if st.first_tick_wall else None

@@ -1,9 +1,9 @@
 """Sim-in-the-loop across processes: the runtime drives the virtual G1 over the real wire (DDS, Zenoh).
 
 On the shared 2-core VMs these tests run on, the hypervisor stalls a process for 10-100 ms several times
-a minute (measured: the virtual G1 alone loses ~20 of 4000 ticks in 8 s, worst 65-130 ms). The 20 s walks
-therefore relax the runtime's watchdog from the robot's 3 ticks to 100 ms; the tests of the watchdog
-itself keep the default.
+a minute (measured: the virtual G1 alone loses ~20 of 4000 ticks in 8 s, worst 65-130 ms). The long runs
+therefore relax the runtime's watchdog from the robot's 3 ticks to 300 ms and the virtual G1's command
+timeout from 100 to 300 ms; the tests of the watchdog and of the timeout themselves keep the defaults.
 """
 
 from __future__ import annotations
@@ -27,11 +27,11 @@ from tests.wire_helpers import POLICY, domain_for, free_port, gvhc, read_status,
 def test_foreign_policy_walks_20s_against_the_virtual_g1(kind, tmp_path):
     dom, port = domain_for(f"walk-{kind}"), free_port()
     status = tmp_path / "vg.json"
-    server = start_server(kind, dom, port, status)
+    server = start_server(kind, dom, port, status, "--cmd-timeout", "0.3")
     try:
         summary = tmp_path / "s.json"
         run = gvhc("run", "--bridge", kind, *transport_args(kind, dom, port, "client"), "--arm", "--sim-ground-truth",
-                   "--watchdog-ticks", "50", "--policy", str(POLICY), "--command", "vx=0.5", "--duration", "22", "--schedule", "stand@0,run@2",
+                   "--watchdog-ticks", "150", "--policy", str(POLICY), "--command", "vx=0.5", "--duration", "22", "--schedule", "stand@0,run@2",
                    "--summary-json", str(summary), "--log", str(tmp_path / "run.mcap"))
         out, err = run.communicate(timeout=120)
         assert run.returncode == 0, err
@@ -57,7 +57,7 @@ def test_runtime_killed_the_virtual_g1_goes_limp_within_its_timeout(tmp_path):
     server = start_server("dds", dom, 0, status, "--cmd-timeout", "0.1")
     try:
         run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "30", "--schedule", "stand@0",
-                   "--watchdog-ticks", "50")
+                   "--watchdog-ticks", "150")
         deadline = time.time() + 30
         while read_status(status)["commands_applied"] < 500 and time.time() < deadline:
             time.sleep(0.1)
@@ -128,21 +128,45 @@ def test_bad_crc_commands_are_dropped_and_a_second_publisher_is_detected(tmp_pat
 
 
 def test_remote_start_a_select_walks_the_mode_machine(tmp_path):
-    dom = domain_for("remote")
+    """Over Zenoh, with the remote's bytes sent on the virtual G1's remote key once the runtime is armed."""
+    import zenoh
+
+    from bridges.remote import RemoteState, encode_remote
+    from bridges.sim_messages import KEY_REMOTE
+    from bridges.transport import ZenohEndpoints, zenoh_config
+    from bridges.virtual_g1 import REMOTE_HEAD
+
+    port = free_port()
     status = tmp_path / "vg.json"
-    server = start_server("dds", dom, 0, status, "--remote", "start@1.5,a@4.5,select@7.0")
+    server = start_server("zenoh", 0, port, status, "--cmd-timeout", "0.3")
     log = tmp_path / "run.mcap"
+    remote = zenoh.open(zenoh_config(ZenohEndpoints("peer", (), (f"tcp/127.0.0.1:{port}",))))
     try:
-        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--operator", "remote",
-                   "--watchdog-ticks", "50", "--policy", str(POLICY), "--duration", "7.5", "--log", str(log))
+        def press(button: str | None) -> None:
+            held = {button: True} if button else {}
+            remote.put(KEY_REMOTE, encode_remote(RemoteState(**held, head=REMOTE_HEAD)))
+
+        press(None)  # the remote is alive (pre-flight checks it)
+        run = gvhc("run", "--bridge", "zenoh", "--connect", f"tcp/127.0.0.1:{port}", "--arm", "--operator", "remote",
+                   "--watchdog-ticks", "150", "--policy", str(POLICY), "--duration", "20", "--log", str(log))
+        deadline = time.time() + 30
+        while read_status(status)["commands_applied"] < 100 and time.time() < deadline:
+            time.sleep(0.05)
+        for button, hold_s in (("Start", 3.0), ("A", 2.0), ("Select", 1.0)):
+            press(button)
+            time.sleep(0.2)
+            press(None)
+            time.sleep(hold_s)
+        run.send_signal(signal.SIGINT)  # the operator stops the runtime: Ctrl-C ends in damping
         out, err = run.communicate(timeout=60)
     finally:
+        remote.close()
         stop(server)
     assert run.returncode == 0, err
     modes = [(e["data"]["from"], e["data"]["to"], e["data"]["reason"]) for e in read_log(log).events
              if e["kind"] == "mode"]
-    assert [(a, b) for a, b, _ in modes] == [("PASSIVE", "STAND"), ("STAND", "RUN"), ("RUN", "DAMP")], modes
-    assert [r for _, _, r in modes] == ["remote Start", "remote A", "remote Select"]
+    assert [(a, b) for a, b, _ in modes[:3]] == [("PASSIVE", "STAND"), ("STAND", "RUN"), ("RUN", "DAMP")], modes
+    assert [r for _, _, r in modes[:3]] == ["remote Start", "remote A", "remote Select"]
 
 
 def test_preflight_refuses_wrong_mode_machine_and_stale_state(tmp_path):
