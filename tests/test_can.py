@@ -356,8 +356,10 @@ def test_contract_frames_and_ignored_frames(channel: str) -> None:
         spy.send(can.Message(arbitration_id=0, data=good[:5], is_extended_id=False))
         spy.send(can.Message(arbitration_id=0, data=mit.encode_reply(R, 9, 0.0, 0.0, 0.0), is_extended_id=False))
         spy.send(can.Message(arbitration_id=0, data=good, is_extended_id=True))
-        time.sleep(0.01)
-        assert bridge.read() is None
+        deadline = time.perf_counter() + 2.0  # on a loaded machine the virtual bus may take a while
+        while bridge.ignored_frames - ignored0 < 4 and time.perf_counter() < deadline:
+            assert bridge.read() is None, "junk frames must never make a state"
+            time.sleep(0.005)
         assert bridge.ignored_frames - ignored0 >= 4
         bridge.close()
         deadline = time.perf_counter() + 1.0
