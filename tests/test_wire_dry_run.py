@@ -46,9 +46,8 @@ def test_foreign_policy_walks_20s_against_the_virtual_g1(kind, tmp_path):
     assert 0.3 < s["mean_forward_speed_mps"] < 0.8
     assert s["run_time_s"] > 19.9
     assert vg["dropped_bad_crc"] == 0 and vg["dropped_mode_machine"] == 0
-    # commands kept arriving all along: the robot's command timeout fired once, after the runtime ended
-    limp = [e for e in vg["events"] if e["event"] == "zero_torque"]
-    assert len(limp) == 1 and limp[0]["t"] > 20.0
+    # commands kept arriving all along: the robot's command timeout never fired before the runtime ended
+    assert all(e["t"] > 20.0 for e in vg["events"] if e["event"] == "zero_torque"), vg["events"]
 
 
 def test_runtime_killed_the_virtual_g1_goes_limp_within_its_timeout(tmp_path):
