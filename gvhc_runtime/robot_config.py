@@ -78,7 +78,9 @@ class SafetyConfig(_Strict):
     max_motor_temp_c: float = 90.0
     watchdog_ticks: Annotated[int, Field(ge=1)] = 3  # ticks without fresh state -> damp
     overrun_streak: Annotated[int, Field(ge=1)] = 10  # consecutive late ticks -> damp
-    self_collision_clearance_m: float = 0.0  # commanded pose closer than this -> damp
+    self_collision_clearance_m: float = 0.0  # commanded pose closer than this: flagged; damp if it persists
+    self_collision_persist: Annotated[int, Field(ge=1)] = 3  # ... for this many consecutive new targets
+    self_collision_hard_m: float = -0.08  # commanded pose closer than this -> damp at once, never sent
     support_margin_m: float = 0.0  # CoM projection this far inside the feet's polygon while standing
 
 

@@ -180,7 +180,9 @@ def build_run(opts: RunOptions) -> Run:
             operators.append(RemoteOperator(policy_ctl.command if policy_ctl else None,
                                             policy.cfg.command.max if policy else [0.0, 0.0, 0.0]))
         pin_model = PinModel(robot)
-        rules = [SelfCollisionRule(pin_model, robot.safety.self_collision_clearance_m),
+        sc = robot.safety
+        rules = [SelfCollisionRule(pin_model, sc.self_collision_clearance_m, hard_m=sc.self_collision_hard_m,
+                                   persist=sc.self_collision_persist),
                  BalanceRule(pin_model, robot.safety.support_margin_m, standing=lambda: stand.done)]
         if opts.osqp_filter:
             from safety.osqp_filter import OsqpFilter

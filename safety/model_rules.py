@@ -17,33 +17,45 @@ from safety.verdict import Level, Verdict
 
 
 class SelfCollisionRule:
-    """The commanded configuration q* must keep every active geom pair at least ``clearance_m`` apart.
+    """The commanded configuration q* keeps every active geom pair at least ``clearance_m`` apart.
 
-    Capsules over-approximate the links, so a small negative clearance (allowed penetration) is normal:
-    with the arms held at 0 the hand capsules brush the hip capsules during walking.
+    Capsules over-approximate the links, so negative clearances (allowed overlap) are normal. A target
+    deeper than ``hard_m`` is damped at once and never sent; one deeper than ``clearance_m`` is flagged
+    (level CLAMPED, nothing changed) and damped once it persists for ``persist`` consecutive new targets:
+    a walking policy's single overshooting target frame must not make the robot fall.
     """
 
-    def __init__(self, model: PinModel, clearance_m: float) -> None:
+    def __init__(self, model: PinModel, clearance_m: float, *, hard_m: float | None = None, persist: int = 1) -> None:
         self.model = model
         self.clearance_m = clearance_m
+        self.hard_m = clearance_m if hard_m is None else min(hard_m, clearance_m)
+        self.persist = persist
+        self._streak = 0
         self._last_q: np.ndarray | None = None
         self._last: Verdict | None = None
 
     def check(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Verdict | None:
         if cmd.kp.max() <= 0.0:
+            self._streak = 0
             return None  # no stiffness: nothing is commanded to move anywhere
         if self._last_q is not None and np.array_equal(cmd.q, self._last_q):
             return self._last
         rep = self.model.self_collision(cmd.q, self.clearance_m)
         self._last_q = cmd.q.copy()
         self._last = None
-        if not rep.ok:
-            a, b, d = rep.below[0]
-            bodies = tuple(sorted({self.model.geom_bodies[self.model.geom_names.index(g)] for g, _, _ in [(a, 0, 0),
-                                                                                                          (b, 0, 0)]}))
-            self._last = Verdict(Level.DAMP, "self_collision", f"commanded pose puts {a} and {b} {d * 100:+.1f} cm "
-                                 f"apart (minimum {self.clearance_m * 100:+.1f} cm)", bodies,
-                                 {"distance_m": d, "pairs": float(len(rep.below))})
+        if rep.ok:
+            self._streak = 0
+            return None
+        self._streak += 1
+        a, b, d = rep.below[0]
+        names = self.model.geom_names
+        bodies = tuple(sorted({self.model.geom_bodies[names.index(a)], self.model.geom_bodies[names.index(b)]}))
+        damp = d < self.hard_m or self._streak >= self.persist
+        why = (f"deeper than {self.hard_m * 100:+.1f} cm" if d < self.hard_m else
+               f"for {self._streak} consecutive targets (minimum {self.clearance_m * 100:+.1f} cm)")
+        self._last = Verdict(Level.DAMP if damp else Level.CLAMPED, "self_collision",
+                             f"commanded pose puts {a} and {b} {d * 100:+.1f} cm apart, {why}", bodies,
+                             {"distance_m": d, "pairs": float(len(rep.below)), "streak": float(self._streak)})
         return self._last
 
 

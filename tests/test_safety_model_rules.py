@@ -38,7 +38,9 @@ def _arm_through_torso() -> np.ndarray:
 
 
 def test_arm_through_torso_is_flagged_before_it_is_sent(pm):
-    layer = SafetyLayer(CFG, [SelfCollisionRule(pm, CFG.safety.self_collision_clearance_m)])
+    sc = CFG.safety
+    layer = SafetyLayer(CFG, [SelfCollisionRule(pm, sc.self_collision_clearance_m, hard_m=sc.self_collision_hard_m,
+                                                persist=sc.self_collision_persist)])
     kp, kd = CFG.gain_arrays("stand")
     bad = _arm_through_torso()
     state = _state(bad)  # already there: no rate or torque clamp moves the target away
@@ -46,8 +48,22 @@ def test_arm_through_torso_is_flagged_before_it_is_sent(pm):
     v = next(v for v in verdicts if v.code == "self_collision")
     assert v.level == Level.DAMP
     assert set(v.joints) == {"torso_link", "left_shoulder_yaw_link"}
-    assert v.values["distance_m"] < CFG.safety.self_collision_clearance_m
-    assert np.all(out.kp == 0.0), "the colliding command is replaced by damping"
+    assert v.values["distance_m"] < CFG.safety.self_collision_hard_m
+    assert np.all(out.kp == 0.0), "the colliding command is replaced by damping, on the first tick"
+
+
+def test_a_shallow_overlap_is_flagged_and_damps_only_when_it_persists(pm):
+    rule = SelfCollisionRule(pm, -0.02, hard_m=-0.08, persist=3)
+    kp, kd = CFG.gain_arrays("stand")
+    q = CFG.q_default.copy()
+    q[CFG.index_of("left_shoulder_roll_joint")] = 0.0  # the hand capsule overlaps the hip capsule a little
+    levels = []
+    for k in range(4):
+        q[CFG.index_of("left_wrist_roll_joint")] = 0.01 * k  # a new target each time, still overlapping
+        v = rule.check(_state(q), JointCommand(q.copy(), np.zeros(29), np.zeros(29), kp, kd), Mode.RUN)
+        assert v is not None and -0.08 < v.values["distance_m"] < -0.02
+        levels.append(v.level)
+    assert levels == [Level.CLAMPED, Level.CLAMPED, Level.DAMP, Level.DAMP]
 
 
 def test_default_pose_and_walking_hold_pass(pm):
@@ -79,7 +95,7 @@ def test_stand_towards_a_colliding_pose_is_damped_in_the_run():
     finally:
         run.close()
     assert run.runtime.machine.mode == Mode.DAMP
-    assert min(deepest) >= CFG.safety.self_collision_clearance_m, "no command beyond the clearance was sent"
+    assert min(deepest) >= CFG.safety.self_collision_hard_m, "no command beyond the hard limit was sent"
 
 
 def test_balance_rule_flags_a_com_outside_the_feet_only_while_standing(pm):

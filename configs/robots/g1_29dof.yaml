@@ -72,7 +72,11 @@ safety:
   max_motor_temp_c: 90.0
   watchdog_ticks: 3
   overrun_streak: 10
-  # capsules over-approximate the links: with the arms held at 0 walking brushes hand and thigh capsules
-  # up to 4.4 cm deep; an arm through the torso is 8-10 cm deep
+  # Capsules over-approximate the links. A walking policy's targets overlap hand/thigh and shin/shin
+  # capsules by 4-7 cm for a frame now and then (the robot never gets there: PD lags its target); an arm
+  # through the torso is 8.5-10 cm deep. So: deeper than hard_m -> damp at once, never sent; deeper than
+  # clearance_m for `persist` consecutive new targets -> damp; a single shallower frame is only logged.
   self_collision_clearance_m: -0.06
+  self_collision_persist: 3
+  self_collision_hard_m: -0.08
   support_margin_m: 0.0
