@@ -38,6 +38,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         physics_dt=a.physics_dt, pd_model=a.pd_model, initial_pose=a.initial_pose, schedule=a.schedule,
         log=a.log, status=a.status if a.status is not None else sys.stderr.isatty(), wire=wire,
         operator=a.operator, watchdog_ticks=a.watchdog_ticks, osqp_filter=a.osqp_filter,
+        operator_zenoh=tuple(a.operator_connect or ()),
     )
     if a.log is not None and not a.log.parent.is_dir():
         raise GvhcError(f"--log {a.log}: directory {a.log.parent} does not exist")
@@ -138,8 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--initial-pose", choices=["default", "zero"], default="default")
     r.add_argument("--schedule", default=None, help="scripted modes, e.g. stand@0,run@2 (default: stand@0, "
                    "and run@2 when a policy is given)")
-    r.add_argument("--operator", choices=["schedule", "remote"], default="schedule",
-                   help="who drives the modes: --schedule, or the G1 remote (Start, A, Select; sticks)")
+    r.add_argument("--operator", choices=["schedule", "remote", "keyboard", "zenoh"], default="schedule",
+                   help="who drives the modes and the velocity command: --schedule, the G1 remote (Start, A, "
+                        "Select; sticks), the keyboard (s r d/space, w x a z q e), or Zenoh keys gvhc/operator/*")
+    r.add_argument("--operator-connect", action="append", help="Zenoh endpoint for --operator zenoh")
     _wire_args(r)
     r.add_argument("--arm", action="store_true", help="dds/zenoh: confirm that commands may be published")
     r.add_argument("--observe", action="store_true", help="dds/zenoh: subscribe and log, never publish")

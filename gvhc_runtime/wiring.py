@@ -7,7 +7,7 @@ the tests build runs through it, so a run in a test is the run a user gets.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +37,8 @@ class RunOptions:
     log: Path | None = None
     status: bool = False
     wire: WireOptions | None = None  # for --bridge dds / zenoh
-    operator: str = "schedule"  # schedule | remote
+    operator: str = "schedule"  # schedule | remote | keyboard | zenoh
+    operator_zenoh: tuple[str, ...] = ()  # endpoints the zenoh operator connects to
     watchdog_ticks: int | None = None  # override the robot config's safety.watchdog_ticks
     osqp_filter: bool = False  # the optional OSQP command filter (see safety/osqp_filter.py)
 
@@ -87,12 +88,15 @@ class Run:
     bridge: object
     policy_cfg: PolicyConfig | None
     log: object | None
+    closers: list = field(default_factory=list)  # other things the run opened (an operator's session)
 
     def close(self, summary: dict | None = None) -> None:
         try:
             if self.log is not None:
                 self.log.close(summary)
         finally:
+            for close in self.closers:
+                close()
             self.bridge.close()
 
 
@@ -151,11 +155,12 @@ def build_run(opts: RunOptions) -> Run:
         robot = robot.model_copy(update={"safety": safety_cfg})
     schedule = parse_schedule(opts.schedule)
     policy = load_policy(robot, opts.policy, opts.policy_config) if opts.policy else None
-    if opts.operator not in ("schedule", "remote"):
-        raise ConfigError(f"--operator {opts.operator!r}: expected 'schedule' or 'remote'")
+    if opts.operator not in ("schedule", "remote", "keyboard", "zenoh"):
+        raise ConfigError(f"--operator {opts.operator!r}: expected schedule, remote, keyboard or zenoh")
     if opts.operator == "schedule" and any(m == Mode.RUN for _, m in schedule) and policy is None:
         raise ConfigError("--schedule asks for run but no --policy was given")
     bridge = _make_bridge(robot, opts)
+    closers: list = []
     try:
         kp, kd = robot.gain_arrays("stand")
         q_stand = robot.q_default
@@ -175,10 +180,23 @@ def build_run(opts: RunOptions) -> Run:
         if not observe and opts.operator == "schedule":
             operators.append(ScheduledOperator(schedule))
         elif not observe:
-            from bridges.remote_operator import RemoteOperator
+            command = policy_ctl.command if policy_ctl else None
+            max_cmd = policy.cfg.command.max if policy else [0.0, 0.0, 0.0]
+            if opts.operator == "remote":
+                from bridges.remote_operator import RemoteOperator
 
-            operators.append(RemoteOperator(policy_ctl.command if policy_ctl else None,
-                                            policy.cfg.command.max if policy else [0.0, 0.0, 0.0]))
+                operators.append(RemoteOperator(command, max_cmd))
+            elif opts.operator == "keyboard":
+                from bridges.operator_inputs import KeyboardOperator
+
+                operators.append(KeyboardOperator(command, max_cmd))
+            else:
+                from bridges.operator_inputs import ZenohOperator
+                from bridges.transport import ZenohEndpoints, ZenohTransport
+
+                operator_session = ZenohTransport(ZenohEndpoints("peer", (), opts.operator_zenoh))
+                closers.append(operator_session.close)
+                operators.append(ZenohOperator(operator_session, command, max_cmd))
         pin_model = PinModel(robot)
         sc = robot.safety
         rules = [SelfCollisionRule(pin_model, sc.self_collision_clearance_m, hard_m=sc.self_collision_hard_m,
@@ -216,6 +234,8 @@ def build_run(opts: RunOptions) -> Run:
                           policy=policy_ctl, log=log, fall_tilt_rad=robot.safety.max_tilt_rad, status=opts.status,
                           monitors=monitors)
     except BaseException:
+        for close in closers:
+            close()
         bridge.close()
         raise
-    return Run(robot, runtime, bridge, policy.cfg if policy else None, log)
+    return Run(robot, runtime, bridge, policy.cfg if policy else None, log, closers)
