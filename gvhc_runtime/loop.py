@@ -69,6 +69,7 @@ class TickLog(Protocol):
 
 DAMP_LEVEL = 2
 ESTOP_LEVEL = 3
+GC_EVERY = 500  # ticks between gen-0 collections (and slow bridge monitors): 1 s at 500 Hz
 
 
 class VerdictTracker:
@@ -191,6 +192,7 @@ class Runtime:
         self.alerts: list[dict] = []
         self._last_state: RobotState | None = None
         self._last_cmd: JointCommand | None = None
+        self._last_fresh = 0.0
         self.stats = LoopStats(0)
         self._tracker = VerdictTracker(self._event)
 
@@ -240,23 +242,23 @@ class Runtime:
 
     # -- the fixed-rate schedule -----------------------------------------------------------------------
     def run(self, duration_s: float) -> LoopStats:
+        """Tick on the bridge's clock for duration_s: tick k is due at t_start + k * period (no drift);
+        a deadline missed by a whole period is skipped and counted, never run late in a burst."""
         n = int(round(duration_s / self.tick_dt))
         st = self.stats = LoopStats(n)
         clock = self.bridge.clock
         period = self.tick_dt
         perf = time.perf_counter
         # Everything a tick allocates is acyclic and freed by reference counting; the cyclic collector only
-        # adds 50-150 us pauses at random ticks. It runs between ticks instead, every gc_every ticks.
+        # adds 50-150 us pauses at random ticks. It runs between ticks instead, every GC_EVERY ticks.
         gc_was_enabled = gc.isenabled()
         gc.collect()
         gc.freeze()
         gc.disable()
-        gc_every = 500
         k = 0  # index of the next deadline; ticks that ran are counted in st.ticks
-        i = 0
         last_status = perf()
         t_start = clock.now()
-        last_fresh = t_start
+        self._last_fresh = t_start
         wall0 = perf()
         try:
             while k < n:
@@ -267,58 +269,20 @@ class Runtime:
                 fresh = state is not None
                 stale = self.safety.check_timing(fresh, late > period)
                 if fresh:
-                    last_fresh = deadline
-                elif deadline - last_fresh > self.lost_state_s and self._last_state is not None:
-                    self.exit_reason = f"no state for {deadline - last_fresh:.3f} s"
-                    self._event(self._last_state.t, "message", {"text": f"loop ends: {self.exit_reason}"})
+                    self._last_fresh = deadline
+                elif self._lost(deadline):
                     break
-                if not fresh:
+                else:
                     state = self._last_state
                     if state is None:  # nothing heard yet: nothing to act on
                         k += 1
                         continue
-                if st.first_tick_wall is None:
-                    st.first_tick_wall = time.time()
-                if fresh or stale is not None:
-                    self._last_state = state
-                    cmd, level = self.tick(state, deadline - t_start, [stale] if stale is not None else None)
-                    self._last_cmd = cmd
-                else:  # a late sample: repeat the last command rather than act on old data
-                    cmd = self._last_cmd if self._last_cmd is not None else self.safety.damping(state)
-                    self.bridge.write(cmd)
-                    level = 0
-                compute = perf() - t0
-                ran = self.policy is not None and self.machine.mode == Mode.RUN and self.policy.ran
-                gt = self.bridge.ground_truth()
-                if self.log is not None:
-                    self.log.append(state, cmd, int(self.machine.mode), lateness_s=late, compute_s=compute,
-                                    overrun=late > period, safety_level=level,
-                                    obs=self.policy.last_obs if ran else None,
-                                    action=self.policy.last_action if ran else None, base=gt)
-                if self.machine.transitions:
-                    self._drain_transitions()
-                st.t_sched[i] = deadline - t_start
-                st.lateness_s[i] = late
-                st.compute_s[i] = compute
-                st.policy_tick[i] = ran
-                st.mode[i] = int(self.machine.mode)
-                if gt is not None:
-                    st.base_z[i] = gt.pos_w[2]
-                    st.tilt[i] = _tilt(gt.quat_wxyz)
-                    st.fwd_speed[i] = gt.lin_vel_b[0]
-                else:
-                    st.tilt[i] = _tilt(state.quat_wxyz)
+                cmd, level = self._decide(state, deadline - t_start, stale, fresh=fresh)
+                self._record(state, cmd, level, deadline - t_start, late, perf() - t0)
                 k += 1
-                i += 1
-                st.ticks = i
-                if i % gc_every == 0:
+                if st.ticks % GC_EVERY == 0:
                     gc.collect(0)
-                    for mon in self.monitors:
-                        alert = mon(state.t)
-                        if alert is not None:
-                            self.alerts.append(alert)
-                            self._event(state.t, "alert", alert)
-                # a deadline already missed by a whole period is skipped, not run late in a burst
+                    self._run_monitors(state.t)
                 behind = clock.now() - (t_start + k * period)
                 if behind > period:
                     skip = int(behind // period)
@@ -341,6 +305,63 @@ class Runtime:
             if self.status:
                 sys.stderr.write("\n")
         return st
+
+    def _lost(self, deadline: float) -> bool:
+        """True (and the loop ends) once no state has come for lost_state_s after having had one."""
+        if self._last_state is None or deadline - self._last_fresh <= self.lost_state_s:
+            return False
+        self.exit_reason = f"no state for {deadline - self._last_fresh:.3f} s"
+        self._event(self._last_state.t, "message", {"text": f"loop ends: {self.exit_reason}"})
+        return True
+
+    def _decide(self, state: RobotState, t_run: float, stale: Verdict | None, *, fresh: bool
+                ) -> tuple[JointCommand, int]:
+        """A fresh state (or the watchdog firing) gets a full tick; a late sample within the watchdog's
+        timeout repeats the last command rather than acting on old data."""
+        if self.stats.first_tick_wall is None:
+            self.stats.first_tick_wall = time.time()
+        if fresh or stale is not None:
+            self._last_state = state
+            cmd, level = self.tick(state, t_run, [stale] if stale is not None else None)
+            self._last_cmd = cmd
+            return cmd, level
+        cmd = self._last_cmd if self._last_cmd is not None else self.safety.damping(state)
+        self.bridge.write(cmd)
+        return cmd, 0
+
+    def _record(self, state: RobotState, cmd: JointCommand, level: int, t_run: float, late: float,
+                compute: float) -> None:
+        """Log the tick (off the hot path: the log only copies into its ring) and keep the summary arrays."""
+        st = self.stats
+        ran = self.policy is not None and self.machine.mode == Mode.RUN and self.policy.ran
+        gt = self.bridge.ground_truth()
+        if self.log is not None:
+            self.log.append(state, cmd, int(self.machine.mode), lateness_s=late, compute_s=compute,
+                            overrun=late > self.tick_dt, safety_level=level,
+                            obs=self.policy.last_obs if ran else None,
+                            action=self.policy.last_action if ran else None, base=gt)
+        if self.machine.transitions:
+            self._drain_transitions()
+        i = st.ticks
+        st.t_sched[i] = t_run
+        st.lateness_s[i] = late
+        st.compute_s[i] = compute
+        st.policy_tick[i] = ran
+        st.mode[i] = int(self.machine.mode)
+        if gt is not None:
+            st.base_z[i] = gt.pos_w[2]
+            st.tilt[i] = _tilt(gt.quat_wxyz)
+            st.fwd_speed[i] = gt.lin_vel_b[0]
+        else:
+            st.tilt[i] = _tilt(state.quat_wxyz)
+        st.ticks = i + 1
+
+    def _run_monitors(self, t: float) -> None:
+        for mon in self.monitors:
+            alert = mon(t)
+            if alert is not None:
+                self.alerts.append(alert)
+                self._event(t, "alert", alert)
 
     def stop_with_damping(self, reason: str, ticks: int = 25) -> None:
         """Send damping for ``ticks`` ticks on the schedule (the stop path); never raises."""
