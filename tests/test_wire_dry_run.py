@@ -212,3 +212,34 @@ def test_observe_and_shadow_publish_nothing(flag, tmp_path):
     assert sub.count == 0 and vg["commands_received"] == 0
     data = read_log(log)
     assert len(data.state["t"]) > 500  # it listened and logged the whole time
+
+
+def test_a_second_publisher_appearing_later_is_reported(tmp_path):
+    from bridges.transport import DdsTransport
+    from bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_, make_lowcmd
+
+    dom = domain_for("late-publisher")
+    status = tmp_path / "vg.json"
+    server = start_server("dds", dom, 0, status, "--cmd-timeout", "0.3")
+    log = tmp_path / "run.mcap"
+    tr = None
+    try:
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "6", "--schedule", "stand@0",
+                   "--watchdog-ticks", "150", "--log", str(log))
+        deadline = time.time() + 30
+        while read_status(status)["commands_applied"] < 200 and time.time() < deadline:
+            time.sleep(0.05)
+        tr = DdsTransport(dom)  # now someone else starts commanding the robot
+        pub = tr.publisher(TOPIC_LOWCMD, LowCmd_)
+        other = make_lowcmd(JointCommand.zero_torque(29), mode_machine=5)
+        while run.poll() is None:
+            pub(other)
+            time.sleep(0.01)
+        out, err = run.communicate()
+    finally:
+        if tr is not None:
+            tr.close()
+        stop(server)
+    assert run.returncode == 0, err
+    alerts = [e["data"] for e in read_log(log).events if e["kind"] == "alert"]
+    assert alerts and alerts[0]["code"] == "foreign_lowcmd"
