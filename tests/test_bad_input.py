@@ -77,3 +77,9 @@ def test_bad_command_and_schedule():
 
 def test_missing_policy_file():
     _assert_one_line_error(_gvhc("run", "--policy", "nope.onnx", "--duration", "0.1"), "nope.onnx")
+
+
+def test_yaml_syntax_error_is_one_line_with_its_position(tmp_path):
+    bad = tmp_path / "broken.yaml"
+    bad.write_text("name: g1\njoints: [1, 2\ngains: {}\n")
+    _assert_one_line_error(_gvhc("run", "--robot", str(bad), "--duration", "0.1"), str(bad), "not valid YAML", "line")
