@@ -93,6 +93,17 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_synth(a: argparse.Namespace) -> int:
+    from offline.synthetic.render import SynthOptions, synthesize
+
+    if a.frames < 1 or a.width < 16 or a.height < 16 or a.fps <= 0:
+        raise GvhcError("gvhc synth: --frames >= 1, --width and --height >= 16 and --fps > 0 are required")
+    out = synthesize(SynthOptions(a.scene, a.frames, a.fps, a.width, a.height, a.seed), a.out,
+                     progress=lambda m: print(m, file=sys.stderr, flush=True))
+    print(f"wrote the benchmark to {out}")
+    return 0
+
+
 def cmd_import_torchscript(a: argparse.Namespace) -> int:
     from gvhc_runtime.policy_config import load_policy_config
     from offline.torchscript_import import import_torchscript
@@ -168,6 +179,16 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--duration", type=float, default=None, help="seconds to serve (default: until SIGTERM)")
     sv.add_argument("--status-json", type=Path, help="write counters here (updated every 50 ms)")
     sv.set_defaults(func=cmd_sim_server)
+
+    sy = sub.add_parser("synth", help="render the synthetic benchmark (a G1 walking in a known scene) with ground truth")
+    sy.add_argument("--scene", default="blocks", help="blocks or steps")
+    sy.add_argument("--out", type=Path, required=True)
+    sy.add_argument("--frames", type=int, default=144)
+    sy.add_argument("--fps", type=float, default=24.0)
+    sy.add_argument("--width", type=int, default=1280)
+    sy.add_argument("--height", type=int, default=720)
+    sy.add_argument("--seed", type=int, default=0)
+    sy.set_defaults(func=cmd_synth)
 
     pol = sub.add_parser("policy", help="policy tools").add_subparsers(dest="policy_cmd", required=True)
     it = pol.add_parser("import-torchscript", help="convert a legged_gym TorchScript LSTM policy to ONNX")

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Debian packages the project needs at run time, installed only when missing (needs root, as on CI).
-#   libusb-1.0-0: `import open3d` fails without it.  libosmesa6, libegl1: headless MuJoCo rendering.
+#   libusb-1.0-0: `import open3d` fails without it.
+#   libegl1, libegl-mesa0, libgl1-mesa-dri (EGL) or libosmesa6: headless MuJoCo rendering (gvhc synth).
 set -euo pipefail
 need=()
-for pkg in libusb-1.0-0 libosmesa6 libegl1; do
+for pkg in libusb-1.0-0 libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 if ((${#need[@]})); then
