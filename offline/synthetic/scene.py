@@ -57,14 +57,24 @@ def scene_props(name: str, seed: int) -> list[Box]:
 def build_scene(cfg: RobotConfig, props: list[Box], width: int, height: int) -> mujoco.MjModel:
     """The G1 (with its visual meshes) on a textured floor with the props and a free camera ``synth``."""
     spec = build_spec(cfg, SimOptions(visual=True))
+    # A non-periodic floor texture: a checkerboard makes optical flow alias by whole squares at large frame
+    # gaps (a consistent, wrong match that passes the cycle check), which real floors do not do.
+    rng = np.random.default_rng(1234)
+    size = 512
+    noise = rng.random((size // 8, size // 8))
+    noise = np.kron(noise, np.ones((8, 8)))  # blotches of 8 px
+    fine = rng.random((size, size))
+    lum = 0.35 + 0.35 * noise + 0.15 * fine
+    rgb = np.clip(np.stack([lum * 0.9, lum, lum * 1.05], axis=-1) * 255, 0, 255).astype(np.uint8)
     tex = spec.add_texture()
-    tex.name, tex.type, tex.builtin = "grid", mujoco.mjtTexture.mjTEXTURE_2D, mujoco.mjtBuiltin.mjBUILTIN_CHECKER
-    tex.width = tex.height = 512
-    tex.rgb1, tex.rgb2 = [0.35, 0.4, 0.45], [0.55, 0.6, 0.62]
+    tex.name, tex.type = "grid", mujoco.mjtTexture.mjTEXTURE_2D
+    tex.width = tex.height = size
+    tex.nchannel = 3
+    tex.data = rgb.tobytes()
     mat = spec.add_material()
     mat.name = "floor_mat"
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grid"
-    mat.texrepeat = [8, 8]
+    mat.texrepeat = [4, 4]
     spec.geom("floor").material = "floor_mat"
     for p in props:
         g = spec.worldbody.add_geom()

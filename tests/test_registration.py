@@ -1,0 +1,71 @@
+"""Static scene registration (§4.3) on the synthetic benchmark: camera poses against ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import imageio.v2 as iio
+import numpy as np
+import pytest
+
+from offline.registration import Registration, RegistrationConfig, kabsch, register
+from offline.synthetic.render import SynthOptions, synthesize
+
+CFG = RegistrationConfig(gaps=(1, 2, 4, 8, 16))
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("bench")
+    return synthesize(SynthOptions(frames=24, width=320, height=240, seed=2), out, progress=lambda m: None)
+
+
+def _load(bench: Path):
+    frames = np.stack([f for f in iio.get_reader(bench / "video.mp4")])  # list() asks len(): inf
+    g = np.load(bench / "geometry.npz")
+    masks = np.load(bench / "masks.npz")["masks"]
+    cams = np.load(bench / "cameras.npz")["T_world_cam"]
+    return frames, g["points"], g["valid"], masks, cams
+
+
+def _ate(reg: Registration, cams: np.ndarray) -> np.ndarray:
+    gt = np.linalg.inv(cams[0]) @ cams  # camera t in camera 0's frame
+    est = np.linalg.inv(reg.T_cam_world)
+    return np.linalg.norm(gt[:, :3, 3] - est[:, :3, 3], axis=1)
+
+
+def test_kabsch_recovers_a_known_transform():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(50, 3))
+    a = 0.7
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    t = np.array([0.3, -0.2, 1.0])
+    Rk, tk = kabsch(x, x @ R.T + t)
+    np.testing.assert_allclose(Rk, R, atol=1e-12)
+    np.testing.assert_allclose(tk, t, atol=1e-12)
+
+
+def test_registration_with_exact_geometry_tracks_the_camera(bench):
+    frames, points, valid, masks, cams = _load(bench)
+    reg = register(frames, points, valid, masks, CFG)
+    assert reg.unregistered == []
+    err = _ate(reg, cams)
+    path = np.linalg.norm(np.diff(cams[:, :3, 3], axis=0), axis=1).sum()
+    assert path > 1.0  # the camera really moves
+    assert err.mean() < 0.05, err  # 320x240 here; the full 720p benchmark is the issue's 1 cm figure
+    # world points (eq. 9): the static scene seen in the first and the last frame lands in one place
+    Y = reg.world_points(points[[0, -1]].astype(np.float64), [0, len(frames) - 1])
+    floor = [Y[k][valid[i] & ~masks[i]] for k, i in enumerate((0, len(frames) - 1))]
+    gt_up = np.linalg.inv(cams[0])[:3, :3] @ np.array([0.0, 0.0, 1.0])  # world z in camera 0's frame
+    heights = [np.median(f @ gt_up) for f in floor]
+    assert abs(heights[0] - heights[1]) < 0.03
+
+
+def test_frames_without_usable_geometry_are_reported_not_invented(bench):
+    frames, points, valid, masks, cams = _load(bench)
+    valid = valid.copy()
+    valid[16:] = False  # texture-poor / failed geometry: nothing to match in the last frames
+    reg = register(frames, points, valid, masks, CFG)
+    assert reg.unregistered == list(range(16, 24))
+    assert np.isnan(reg.T_cam_world[16:]).all()
+    assert np.isfinite(reg.T_cam_world[:16]).all()
