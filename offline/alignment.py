@@ -82,7 +82,7 @@ def fit_plane_ransac(points: np.ndarray, thresh: float, iters: int = 300, seed: 
         raise AlignmentError("floor plane: the candidate points are collinear")
     P = points[best[2]]  # least-squares refit on the inliers
     centroid = P.mean(axis=0)
-    n = np.linalg.svd(P - centroid)[2][-1]
+    n = np.linalg.svd(P - centroid, full_matrices=False)[2][-1]
     return n, float(-n @ centroid), best[2]
 
 

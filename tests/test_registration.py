@@ -69,3 +69,18 @@ def test_frames_without_usable_geometry_are_reported_not_invented(bench):
     assert reg.unregistered == list(range(16, 24))
     assert np.isnan(reg.T_cam_world[16:]).all()
     assert np.isfinite(reg.T_cam_world[:16]).all()
+
+
+def test_automatic_alignment_on_the_registered_benchmark(bench):
+    from offline.alignment import automatic_alignment
+
+    frames, points, valid, masks, cams = _load(bench)
+    reg = register(frames, points, valid, masks, CFG)
+    Y = reg.world_points(points.astype(np.float64))
+    static = np.concatenate([Y[i][valid[i] & ~masks[i]][::7] for i in range(len(frames))])
+    robot0 = Y[0][valid[0] & masks[0]]
+    al = automatic_alignment(static, robot0)
+    true_up = cams[0][:3, :3].T @ np.array([0.0, 0.0, 1.0])  # world z seen from camera 0
+    err_deg = np.degrees(np.arccos(np.clip(al.up_in_Y @ true_up, -1.0, 1.0)))
+    assert err_deg < 2.0
+    assert abs(al.s - 1.0) < 0.05  # the benchmark's geometry is metric: the scale found must be ~1
