@@ -1,0 +1,87 @@
+"""Scene aggregation and meshing (GVHC paper §4.4, eq. 14-16), Open3D, the paper's parameters.
+
+Static, finite points (eq. 14) within a horizontal radius r of the robot's median position in their
+frame (eq. 15-16) are pooled, voxel-downsampled, cleaned of statistical outliers, given normals, meshed by
+Poisson reconstruction, trimmed of low-density vertices, reduced to the largest connected component and
+Taubin-smoothed, then written as STL.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gvhc_runtime.errors import GvhcError
+
+
+class MeshingError(GvhcError, RuntimeError):
+    """Too few points to mesh, or Poisson produced nothing usable."""
+
+
+@dataclass(frozen=True, slots=True)
+class MeshConfig:
+    radius_m: float = 1.0
+    voxel_m: float = 0.02
+    outlier_neighbors: int = 20
+    outlier_std: float = 2.0
+    normal_radius_m: float = 0.1
+    normal_max_nn: int = 30
+    poisson_depth: int = 7
+    density_quantile: float = 0.05
+    taubin_iters: int = 10
+
+
+def aggregate(Z: np.ndarray, static: np.ndarray, robot: np.ndarray, radius_m: float) -> np.ndarray:
+    """(N, 3) pooled static points near the robot. Z (T, H, W, 3) aligned metric points (z up);
+    static, robot (T, H, W) bool masks (S_t and D_t). Frames without robot pixels contribute nothing."""
+    out = []
+    for t in range(len(Z)):
+        finite = np.isfinite(Z[t]).all(axis=-1)
+        rob = Z[t][robot[t] & finite]
+        if len(rob) == 0:
+            continue
+        m_t = np.median(rob[:, :2], axis=0)  # eq. 15
+        A = Z[t][static[t] & finite]  # eq. 14
+        out.append(A[np.linalg.norm(A[:, :2] - m_t, axis=1) < radius_m])  # eq. 16
+    if not out:
+        raise MeshingError("no frame shows the robot: nothing to aggregate around")
+    return np.concatenate(out)
+
+
+def mesh_points(points: np.ndarray, cfg: MeshConfig = MeshConfig()):
+    """Open3D TriangleMesh from (N, 3) points, per §4.4."""
+    import open3d as o3d
+
+    if len(points) < 100:
+        raise MeshingError(f"only {len(points)} points to mesh (need at least 100)")
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    pc = pc.voxel_down_sample(cfg.voxel_m)
+    pc, _ = pc.remove_statistical_outlier(cfg.outlier_neighbors, cfg.outlier_std)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_m, max_nn=cfg.normal_max_nn))
+    pc.orient_normals_towards_camera_location(np.asarray(pc.get_center()) + np.array([0.0, 0.0, 10.0]))
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=cfg.poisson_depth)
+    density = np.asarray(density)
+    mesh.remove_vertices_by_mask(density < np.quantile(density, cfg.density_quantile))
+    mesh.remove_unreferenced_vertices()
+    clusters, counts, _ = mesh.cluster_connected_triangles()
+    clusters = np.asarray(clusters)
+    if len(counts) == 0:
+        raise MeshingError("Poisson reconstruction produced no triangles")
+    mesh.remove_triangles_by_mask(clusters != int(np.argmax(counts)))
+    mesh.remove_unreferenced_vertices()
+    mesh = mesh.filter_smooth_taubin(number_of_iterations=cfg.taubin_iters)
+    mesh.compute_vertex_normals()
+    return mesh
+
+
+def write_stl(mesh, path: Path) -> Path:
+    import open3d as o3d
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mesh.compute_triangle_normals()
+    if not o3d.io.write_triangle_mesh(str(path), mesh):
+        raise MeshingError(f"{path}: Open3D could not write the mesh")
+    return path
