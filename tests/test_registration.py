@@ -84,3 +84,28 @@ def test_automatic_alignment_on_the_registered_benchmark(bench):
     err_deg = np.degrees(np.arccos(np.clip(al.up_in_Y @ true_up, -1.0, 1.0)))
     assert err_deg < 2.0
     assert abs(al.s - 1.0) < 0.05  # the benchmark's geometry is metric: the scale found must be ~1
+
+
+def test_scene_chain_registration_alignment_mesh_matches_the_true_scene(bench):
+    """Video + exact geometry -> registered -> automatically aligned -> meshed; the mesh, mapped back into
+    the benchmark's world, lies on its props and floor."""
+    import json
+
+    from offline.alignment import automatic_alignment
+    from offline.meshing import aggregate, mesh_points
+    from offline.registration import static_masks
+    from tests.test_synthetic import _distance_to_scene
+
+    frames, points, valid, masks, cams = _load(bench)
+    reg = register(frames, points, valid, masks, CFG)
+    Y = reg.world_points(points.astype(np.float64))
+    static = static_masks(masks, CFG.dilation_px) & valid
+    al = automatic_alignment(np.concatenate([Y[i][static[i]][::7] for i in range(len(frames))]), Y[0][valid[0] & masks[0]])
+    Z = al.apply(Y)
+    mesh = mesh_points(aggregate(Z, static, masks & valid, radius_m=1.5))
+    v = np.asarray(mesh.vertices)
+    v_Y = ((v - al.c) / al.s - al.b) @ al.E  # back into camera 0's frame (E is a rotation)
+    v_world = v_Y @ cams[0][:3, :3].T + cams[0][:3, 3]
+    props = json.loads((bench / "synth.json").read_text())["props"]
+    d = _distance_to_scene(v_world, props)
+    assert np.percentile(d, 90) < 0.05, np.percentile(d, [50, 90, 99])
