@@ -10,7 +10,6 @@ affine bias, which serves both PD models:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import mujoco
@@ -33,7 +32,6 @@ class SimOptions:
     floor: bool = True
     floor_friction: float = 1.0
     armature_scale: float = 1.0
-    scene_xml: Path | None = None  # optional scene (e.g. a reconstructed mesh) merged into the world
     # Visual meshes are only for rendering: without them the model compiles in ~1 ms instead of ~1 s and
     # the process stays ~400 MB smaller. They have no mass and no contacts, so physics is the same.
     visual: bool = False
