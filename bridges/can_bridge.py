@@ -29,13 +29,13 @@ from typing import Annotated, Any
 
 import can
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from bridges import can_mit as mit
 from gvhc_runtime.clock import WallClock
-from gvhc_runtime.errors import BridgeError, ConfigError
+from gvhc_runtime.errors import BridgeError
 from gvhc_runtime.records import BasePose, JointCommand, RobotState
-from gvhc_runtime.robot_config import format_validation_error, load_yaml
+from gvhc_runtime.robot_config import load_validated
 
 FAULT_NO_REPLY = 1 << 8  # above the motor's own 8-bit error code
 
@@ -110,13 +110,7 @@ class CanBridgeConfig(_Strict):
 
 def load_can_config(path: str | Path) -> CanBridgeConfig:
     """Load and validate a CAN rig config; errors name the file and the key."""
-    path = Path(path)
-    data = load_yaml(path)
-    try:
-        cfg = CanBridgeConfig.model_validate(data)
-    except ValidationError as e:
-        raise ConfigError(format_validation_error(path, e)) from None
-    return cfg.model_copy(update={"source": path})
+    return load_validated(Path(path), CanBridgeConfig)
 
 
 def open_bus(cfg: CanBridgeConfig) -> can.BusABC:
@@ -181,7 +175,6 @@ class CanBridge:
         self._startup_pending = False
         if not fresh:
             return None
-        n = self.config.n_slots
         fault = self._err.copy()
         limit = self.config.state_timeout_s
         for i, slot in enumerate(self._slots):

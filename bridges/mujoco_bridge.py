@@ -13,7 +13,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from bridges.mujoco_model import MotorIndex, SimOptions, build_model, standing_height
+from bridges.mujoco_model import SimOptions, build_model, standing_height
 from gvhc_runtime.clock import Clock, WallClock
 from gvhc_runtime.errors import ConfigError
 from gvhc_runtime.records import BasePose, JointCommand, RobotState

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, TypeVar
 
 import numpy as np
 import yaml
@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from gvhc_runtime.errors import ConfigError
 
 CONFIG_ROOT = Path(__file__).resolve().parents[1] / "configs"
+M = TypeVar("M", bound=BaseModel)
 
 
 class _Strict(BaseModel):
@@ -227,15 +228,20 @@ def resolve_robot_path(name_or_path: str | Path) -> Path:
     return cand
 
 
-def load_robot_config(name_or_path: str | Path) -> RobotConfig:
-    """Load and validate a robot config by name (``g1_29dof``) or path."""
-    path = resolve_robot_path(name_or_path)
+def load_validated(path: Path, model: type[M]) -> M:
+    """A YAML file validated by ``model``; every problem named by file and key. The result remembers its
+    file in ``source``."""
     data = load_yaml(path)
     try:
-        cfg = RobotConfig.model_validate(data)
+        cfg = model.model_validate(data)
     except ValidationError as e:
         raise ConfigError(format_validation_error(path, e)) from None
     return cfg.model_copy(update={"source": path})
+
+
+def load_robot_config(name_or_path: str | Path) -> RobotConfig:
+    """Load and validate a robot config by name (``g1_29dof``) or path."""
+    return load_validated(resolve_robot_path(name_or_path), RobotConfig)
 
 
 RobotVariant = Literal["g1_29dof", "g1_23dof"]
