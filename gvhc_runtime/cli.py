@@ -93,6 +93,31 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reconstruct(a: argparse.Namespace) -> int:
+    from offline.reconstruct import reconstruct
+    from offline.registration import RegistrationConfig
+
+    try:
+        gaps = tuple(int(g) for g in a.gaps.split(","))
+    except ValueError:
+        raise GvhcError(f"--gaps {a.gaps!r}: expected comma-separated integers, e.g. 1,2,4,8") from None
+    run = reconstruct(a.inputs, a.run_dir, RegistrationConfig(gaps=gaps),
+                      progress=lambda m: print(m, file=sys.stderr, flush=True))
+    print(f"scene: {run / 'scene.stl'}  {run / 'scene.xml'}")
+    return 0
+
+
+def cmd_eval_reconstruction(a: argparse.Namespace) -> int:
+    from offline.eval_reconstruction import write_eval
+
+    for need in (a.run_dir / "registration.npz", a.gt / "cameras.npz"):
+        if not need.is_file():
+            raise GvhcError(f"{need}: missing (run gvhc reconstruct first; --gt is a gvhc synth folder)")
+    res = write_eval(a.run_dir, a.gt, a.json)
+    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in res.items()))
+    return 0
+
+
 def cmd_synth(a: argparse.Namespace) -> int:
     from offline.synthetic.render import SynthOptions, synthesize
 
@@ -189,6 +214,20 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--height", type=int, default=720)
     sy.add_argument("--seed", type=int, default=0)
     sy.set_defaults(func=cmd_synth)
+
+    rc = sub.add_parser("reconstruct", help="the scene side of the pipeline over a run directory (§4.3-4.4)")
+    rc.add_argument("run_dir", type=Path)
+    rc.add_argument("--inputs", type=Path, required=True,
+                    help="folder with video.mp4, geometry.npz, masks.npz (the files back-ends; e.g. a gvhc synth output)")
+    rc.add_argument("--gaps", default="1,2,4,8,16,32,64", help="frame gaps of the registration edges")
+    rc.set_defaults(func=cmd_reconstruct)
+
+    ev = sub.add_parser("eval", help="evaluate against ground truth").add_subparsers(dest="eval_cmd", required=True)
+    er = ev.add_parser("reconstruction", help="camera ATE/RPE, gravity, scale, Chamfer, F-score at 5 cm")
+    er.add_argument("run_dir", type=Path)
+    er.add_argument("--gt", type=Path, required=True)
+    er.add_argument("--json", type=Path, required=True)
+    er.set_defaults(func=cmd_eval_reconstruction)
 
     pol = sub.add_parser("policy", help="policy tools").add_subparsers(dest="policy_cmd", required=True)
     it = pol.add_parser("import-torchscript", help="convert a legged_gym TorchScript LSTM policy to ONNX")

@@ -1,0 +1,41 @@
+"""`gvhc synth` -> `gvhc reconstruct` -> `gvhc eval reconstruction`, through the command line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from tests.conftest import ROOT
+
+
+def _gvhc(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", *args], capture_output=True, text=True,
+                          cwd=ROOT, timeout=600)
+
+
+def test_reconstruct_and_evaluate_the_benchmark(tmp_path):
+    gt, run, out = tmp_path / "gt", tmp_path / "run", tmp_path / "eval.json"
+    p = _gvhc("synth", "--scene", "blocks", "--out", str(gt), "--frames", "24", "--width", "320", "--height", "240",
+              "--seed", "2")
+    assert p.returncode == 0, p.stderr
+    p = _gvhc("reconstruct", str(run), "--inputs", str(gt), "--gaps", "1,2,4,8,16")
+    assert p.returncode == 0, p.stderr
+    for name in ("registration.npz", "alignment.npz", "scene.stl", "scene.xml", "registration.json", "mesh.json"):
+        assert (run / name).is_file(), name
+    p = _gvhc("eval", "reconstruction", str(run), "--gt", str(gt), "--json", str(out))
+    assert p.returncode == 0, p.stderr
+    r = json.loads(out.read_text())
+    for key in ("ate_m", "rpe_trans_m", "rpe_rot_deg", "gravity_err_deg", "scale_err_rel", "chamfer_m", "fscore_5cm"):
+        assert key in r
+    # exact geometry at 320x240 (the issue's tighter figures are for the 720p benchmark)
+    assert r["ate_m"] < 0.05 and r["gravity_err_deg"] < 2.0 and r["scale_err_rel"] < 0.05
+    assert r["chamfer_m"] < 0.08 and r["fscore_5cm"] > 0.6
+    # a rerun with unchanged inputs and parameters skips every stage
+    p = _gvhc("reconstruct", str(run), "--inputs", str(gt), "--gaps", "1,2,4,8,16")
+    assert p.returncode == 0 and p.stderr.count("up to date") == 3, p.stderr
+
+
+def test_reconstruct_names_a_missing_input(tmp_path):
+    p = _gvhc("reconstruct", str(tmp_path / "run"), "--inputs", str(tmp_path))
+    assert p.returncode == 2 and "video.mp4" in p.stderr and "Traceback" not in p.stderr
