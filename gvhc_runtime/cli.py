@@ -126,6 +126,13 @@ def cmd_synth(a: argparse.Namespace) -> int:
     out = synthesize(SynthOptions(a.scene, a.frames, a.fps, a.width, a.height, a.seed), a.out,
                      progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(f"wrote the benchmark to {out}")
+    if a.corrupt == "default":
+        from dataclasses import replace
+
+        from offline.synthetic.corrupt import DEFAULT, write_corrupted
+
+        bad = write_corrupted(out, out.with_name(out.name + "-corrupt"), replace(DEFAULT, seed=a.seed))
+        print(f"wrote the corrupted copy to {bad}")
     return 0
 
 
@@ -213,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--width", type=int, default=1280)
     sy.add_argument("--height", type=int, default=720)
     sy.add_argument("--seed", type=int, default=0)
+    sy.add_argument("--corrupt", choices=["none", "default"], default="none",
+                    help="also write OUT-corrupt/: depth drift, warp, noise, invalid edges, missed limbs and frames")
     sy.set_defaults(func=cmd_synth)
 
     rc = sub.add_parser("reconstruct", help="the scene side of the pipeline over a run directory (§4.3-4.4)")
