@@ -14,11 +14,15 @@ Prints figures; not a test.
 from __future__ import annotations
 
 import argparse
+import sys
 import os
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.timing import timeit  # noqa: E402
 
 from bridges import can_mit as mit
 from bridges.can_bridge import CanBridge, load_can_config
@@ -27,18 +31,6 @@ from gvhc_runtime.records import JointCommand
 
 ROOT = Path(__file__).resolve().parents[1]
 R = mit.MitRanges(-12.5, 12.5, -50.0, 50.0, 500.0, 5.0, -18.0, 18.0)
-
-
-def timeit(fn, iters: int) -> np.ndarray:
-    for _ in range(min(500, iters)):
-        fn()
-    out = np.empty(iters)
-    perf = time.perf_counter
-    for i in range(iters):
-        t0 = perf()
-        fn()
-        out[i] = perf() - t0
-    return out * 1e6
 
 
 def show(name: str, us: np.ndarray) -> None:

@@ -14,9 +14,13 @@ Prints figures; not a test.
 from __future__ import annotations
 
 import argparse
-import time
+import sys
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.timing import timeit  # noqa: E402
 
 from bridges import unitree_hg as hg
 from bridges.crc import crc32_words
@@ -33,18 +37,6 @@ def bitloop_crc(data: bytes) -> int:
             if fb:
                 crc ^= 0x04C11DB7
     return crc
-
-
-def timeit(fn, iters: int) -> np.ndarray:
-    for _ in range(min(200, iters)):
-        fn()
-    out = np.empty(iters)
-    clock = time.perf_counter_ns
-    for i in range(iters):
-        t0 = clock()
-        fn()
-        out[i] = clock() - t0
-    return out / 1e3
 
 
 def main() -> None:
