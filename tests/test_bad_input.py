@@ -5,11 +5,11 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import onnx
+import numpy as np
 import yaml
-from onnx import TensorProto, helper
 
 from tests.conftest import POLICY_YAML, ROOT
+from tests.onnx_helpers import constant_policy
 
 
 def _gvhc(*args: str) -> subprocess.CompletedProcess:
@@ -45,18 +45,8 @@ def test_unknown_key_in_robot_config(tmp_path):
 
 
 def test_onnx_input_size_disagrees_with_config(tmp_path):
-    # a real ONNX (one MatMul) whose input takes 40 values, where the config's terms make 47
-    x = helper.make_tensor_value_info("obs", TensorProto.FLOAT, [1, 40])
-    y = helper.make_tensor_value_info("actions", TensorProto.FLOAT, [1, 12])
-    w = helper.make_tensor("w", TensorProto.FLOAT, [40, 12], [0.0] * 480)
-    graph = helper.make_graph([helper.make_node("MatMul", ["obs", "w"], ["actions"])], "g", [x], [y], [w])
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    path = tmp_path / "small.onnx"
-    onnx.save(model, str(path))
-    cfg = yaml.safe_load(POLICY_YAML.read_text())
-    cfg["onnx"]["recurrent"] = []
-    cfg_path = tmp_path / "c.yaml"
-    cfg_path.write_text(yaml.safe_dump(cfg))
+    # a real ONNX whose input takes 40 values, where the config's terms make 47
+    path, cfg_path = constant_policy(tmp_path, np.zeros(12), n_obs=40)
     proc = _gvhc("run", "--policy", str(path), "--policy-config", str(cfg_path), "--duration", "0.1", "--lockstep")
     _assert_one_line_error(proc, str(path), "'obs'", "40", "47")
 

@@ -4,16 +4,14 @@ from __future__ import annotations
 
 
 import numpy as np
-import onnx
-import yaml
-from onnx import TensorProto, helper
 
 from bridges.faults import FaultyBridge, Push, StateDropout
 from gvhc_runtime.log_reader import read_log
 from gvhc_runtime.records import Mode
 from gvhc_runtime.wiring import RunOptions, build_run
 from safety.state_rules import tilt_angle
-from tests.conftest import POLICY_YAML, ROOT
+from tests.conftest import ROOT
+from tests.onnx_helpers import constant_policy
 
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
 
@@ -73,28 +71,10 @@ def test_policy_nan_at_5s_damps_within_one_tick(tmp_path):
     assert mode_events[-1]["data"]["to"] == "DAMP" and "nan_command" in mode_events[-1]["data"]["reason"]
 
 
-def _constant_policy(tmp_path, action: np.ndarray):
-    """A real ONNX policy (no recurrent state) that always outputs `action`, with the walking config."""
-    x = helper.make_tensor_value_info("obs", TensorProto.FLOAT, [1, 47])
-    y = helper.make_tensor_value_info("actions", TensorProto.FLOAT, [1, 12])
-    zero = helper.make_tensor("zero", TensorProto.FLOAT, [47, 12], [0.0] * (47 * 12))
-    bias = helper.make_tensor("bias", TensorProto.FLOAT, [1, 12], action.astype(np.float32).tolist())
-    nodes = [helper.make_node("MatMul", ["obs", "zero"], ["z"]), helper.make_node("Add", ["z", "bias"], ["actions"])]
-    model = helper.make_model(helper.make_graph(nodes, "const", [x], [y], [zero, bias]),
-                              opset_imports=[helper.make_opsetid("", 17)])
-    path = tmp_path / "const.onnx"
-    onnx.save(model, str(path))
-    cfg = yaml.safe_load(POLICY_YAML.read_text())
-    cfg["onnx"]["recurrent"] = []
-    cfg_path = tmp_path / "const.yaml"
-    cfg_path.write_text(yaml.safe_dump(cfg))
-    return path, cfg_path
-
-
 def test_knee_driven_to_3_rad_is_clamped_inside_limits_and_effort(tmp_path):
     action = np.zeros(12)
     action[3] = (3.0 - 0.3) / 0.25  # left knee target +3 rad (limit 2.88)
-    path, cfg = _constant_policy(tmp_path, action)
+    path, cfg = constant_policy(tmp_path, action)
     run = build_run(RunOptions(policy=path, policy_config=cfg, schedule="stand@0,run@1"))
     rec = Recorder()
     run.runtime.log = rec
