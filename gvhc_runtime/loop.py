@@ -285,7 +285,7 @@ class Runtime:
                     self._run_monitors(state.t)
                 behind = clock.now() - (t_start + k * period)
                 if behind > period:
-                    skip = int(behind // period)
+                    skip = min(int(behind // period), n - k)  # never count deadlines past the end
                     st.overruns += 1
                     st.skipped += skip
                     k += skip

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Literal, TypeVar
+from typing import Annotated, TypeVar
 
 import numpy as np
 import yaml
@@ -243,5 +243,3 @@ def load_robot_config(name_or_path: str | Path) -> RobotConfig:
     """Load and validate a robot config by name (``g1_29dof``) or path."""
     return load_validated(resolve_robot_path(name_or_path), RobotConfig)
 
-
-RobotVariant = Literal["g1_29dof", "g1_23dof"]

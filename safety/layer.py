@@ -15,10 +15,8 @@ import numpy as np
 from gvhc_runtime.records import JointCommand, Mode, RobotState
 from gvhc_runtime.robot_config import RobotConfig
 from safety.command_rules import JointLimitClamp, TargetRateLimit, TorqueClamp, VelocityClamp
-from safety.state_rules import FallDetector, StateSanity, Watchdog, tilt_angle
+from safety.state_rules import FallDetector, StateSanity, Watchdog
 from safety.verdict import Level, Verdict
-
-__all__ = ["SafetyLayer", "tilt_angle"]
 
 
 class CommandRule(Protocol):
