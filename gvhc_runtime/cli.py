@@ -109,7 +109,7 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
 
 
 def cmd_reconstruct(a: argparse.Namespace) -> int:
-    from offline.reconstruct import ReconstructOptions, load_keypoints, parse_keypoints, reconstruct
+    from offline.reconstruct import ReconstructOptions, load_keypoints, parse_keypoints, reconstruct, with_overrides
     from offline.registration import RegistrationConfig
 
     try:
@@ -127,6 +127,7 @@ def cmd_reconstruct(a: argparse.Namespace) -> int:
         kp = parse_keypoints(a.keypoints, a.keypoint_distance, a.keypoint_frame)
     opts = ReconstructOptions(RegistrationConfig(gaps=gaps, flow_preset=a.flow_preset, flow_width=a.flow_width),
                               keypoints=kp, videos=not a.no_videos)
+    opts = with_overrides(opts, a.set or [])
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     if (a.inputs is None) == (a.video is None):
         raise GvhcError("gvhc reconstruct: give --inputs DIR (files back-ends) or --video FILE (with --masks/--points)")
@@ -385,6 +386,9 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--keypoint-distance", type=float, help="known distance from the p1-p2 midpoint to p3 [m]")
     rc.add_argument("--keypoint-frame", type=int, default=0, help="the frame the keypoint pixels are in")
     rc.add_argument("--keypoints-file", type=Path, help='JSON {"frame", "pixels": [[u,v]x3], "distance_m"}')
+    rc.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
+                    help="any parameter, e.g. mesh.poisson_depth=8, registration.scale=false, "
+                         "consistency.tol_m=0.05 (repeat; defaults are the paper's)")
     rc.add_argument("--no-videos", action="store_true", help="skip the stage videos and summary page")
     rc.set_defaults(func=cmd_reconstruct)
 

@@ -7,7 +7,9 @@ frame) into a gravity-aligned metric frame, z up.
   midpoint to p3 (eq. 10-12);
 * automatic (the paper's future work): the floor is the dominant plane among static points around the
   robot's feet (RANSAC), its normal is up (pointing towards the robot), and the scale is the G1's known
-  standing height over the height of its first-frame points above that plane.
+  standing height over the height of the top of its head above that plane in the first frame (a sphere
+  fitted to the head's points: the highest visible point lies below the top, and a percentile of noisy
+  depth lies above or below it by the noise).
 """
 
 from __future__ import annotations
@@ -86,6 +88,26 @@ def fit_plane_ransac(points: np.ndarray, thresh: float, iters: int = 300, seed: 
     return n, float(-n @ centroid), best[2]
 
 
+def head_top(robot_Y: np.ndarray, up: np.ndarray, offset: float, band_frac: float = 0.05) -> float:
+    """Height above the plane up . x + offset = 0 of the top of the robot's head, from its points (M, 3).
+
+    A sphere (free centre and radius: linear least squares) through the points within band_frac of the
+    robot's height below its 99.5th-percentile top, its highest point taken; the percentile itself where
+    the fit is degenerate (too few points, a radius far from the band's size)."""
+    h = robot_Y @ up + offset
+    top = float(np.percentile(h, 99.5))
+    band = band_frac * (top - float(np.percentile(h, 0.5)))
+    cap = robot_Y[h > top - band]
+    if len(cap) < 30 or band <= 0:
+        return top
+    A = np.c_[2.0 * cap, np.ones(len(cap))]
+    x, *_ = np.linalg.lstsq(A, np.einsum("ij,ij->i", cap, cap), rcond=None)
+    r2 = x[3] + x[:3] @ x[:3]
+    if not r2 > 0 or not 0.3 * band < np.sqrt(r2) < 3.0 * band:
+        return top
+    return float(x[:3] @ up + offset + np.sqrt(r2))
+
+
 def automatic_alignment(static_Y: np.ndarray, robot_Y0: np.ndarray, *, radius: float = 1.0,
                         robot_height_m: float = G1_STANDING_HEIGHT_M, thresh_frac: float = 0.01) -> Alignment:
     """static_Y: (N, 3) registered static points; robot_Y0: (M, 3) the robot's points in frame 0 (standing).
@@ -102,8 +124,7 @@ def automatic_alignment(static_Y: np.ndarray, robot_Y0: np.ndarray, *, radius: f
     n, off, _ = fit_plane_ransac(near, thresh_frac * extent * 2.0)
     if (centre @ n + off) < 0:
         n, off = -n, -off
-    heights = robot_Y0 @ n + off
-    top = float(np.percentile(heights, 99.5))
+    top = head_top(robot_Y0, n, off)
     if top <= 0:
         raise AlignmentError("automatic alignment: the robot is not above the floor plane found")
     s = robot_height_m / top

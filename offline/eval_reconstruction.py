@@ -2,11 +2,12 @@
 
 Camera ATE/RPE after a rigid (not scaled: the pipeline's own scale is being judged) alignment of the
 estimated camera poses in the aligned frame to the true ones; gravity error between the aligned up axis
-and the true one; scale error from a similarity fitted to the camera centres (and, noisier, from
-camera-path lengths); mesh accuracy (mesh surface
-to the true surface), completeness (the true surface the pipeline meant to cover - seen by some frame and
-within the meshing radius of the robot's path - to the mesh), their mean as Chamfer distance, and the
-F-score at 5 cm; the mesh figures once more with that similarity's scale (its shape alone).
+and the true one; scale error of the alignment against the true metres per registration unit (frame 0's
+true over input depth), and, with registration error in them, from a similarity fitted to the camera
+centres and from camera-path lengths; mesh accuracy (mesh surface to the true surface), completeness (the
+true surface the pipeline meant to cover - seen by a frame within the meshing radius of the robot in that
+frame, eq. 16 - to the mesh), their mean as Chamfer distance, and the F-score at 5 cm; the mesh figures once more
+with the true scale (its shape alone).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from offline.alignment import Alignment
+from offline.registration import sim_parts
 
 
 def aligned_to_truth(T_cam_Y: np.ndarray, al: Alignment, T_world_cam_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -28,8 +30,9 @@ def aligned_to_truth(T_cam_Y: np.ndarray, al: Alignment, T_world_cam_gt: np.ndar
     so the pipeline's own scale is what gets judged.
     """
     ok = np.isfinite(T_cam_Y[:, 0, 0])
-    C_est = al.apply(np.linalg.inv(T_cam_Y[ok])[:, :3, 3])
-    R_est = np.einsum("ij,njk->nik", al.E, np.linalg.inv(T_cam_Y[ok])[:, :3, :3])  # camera axes, aligned frame
+    _, R_Y_cam, C_Y = sim_parts(np.linalg.inv(T_cam_Y[ok]))  # camera poses in Y (per-frame scale dropped)
+    C_est = al.apply(C_Y)
+    R_est = np.einsum("ij,njk->nik", al.E, R_Y_cam)  # camera axes, aligned frame
     U, _, Vt = np.linalg.svd(np.einsum("nij,nkj->ik", T_world_cam_gt[ok, :3, :3], R_est))
     R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
     return R, (T_world_cam_gt[ok, :3, 3] - C_est @ R.T).mean(axis=0)
@@ -48,19 +51,35 @@ def distance_to_boxes(points_w: np.ndarray, props: list[dict]) -> np.ndarray:
     return best
 
 
-def _seen_surface(gt: Path, cams_gt: np.ndarray, per_frame: int = 20000) -> np.ndarray:
-    """(N, 3) true world points of the static scene the ground-truth point maps show (a sample per frame)."""
+def _seen_surface(gt: Path, cams_gt: np.ndarray, robot_xy: np.ndarray, radius_m: float, per_frame: int = 20000
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """True world points of the static scene the ground-truth point maps show, a sample per frame:
+    (all (N, 3), those within radius_m horizontally of the robot in their frame (M, 3)) - the second is what
+    eq. 15-16 pool, so the region the pipeline means to cover."""
     g = np.load(gt / "geometry.npz")
     points, valid = g["points"], g["valid"]  # an NpzFile reads the whole array on every g[key]
     masks = np.load(gt / "masks.npz")["masks"]
     rng = np.random.default_rng(0)
-    out = []
+    every, near = [], []
     for t in range(len(cams_gt)):
         pts = points[t][valid[t] & ~masks[t]].astype(np.float64)
         if len(pts) > per_frame:
             pts = pts[rng.choice(len(pts), per_frame, replace=False)]
-        out.append(pts @ cams_gt[t, :3, :3].T + cams_gt[t, :3, 3])
-    return np.concatenate(out)
+        w = pts @ cams_gt[t, :3, :3].T + cams_gt[t, :3, 3]
+        every.append(w)
+        near.append(w[np.linalg.norm(w[:, :2] - robot_xy[t], axis=1) < radius_m])
+    return np.concatenate(every), np.concatenate(near)
+
+
+def _frame0_scale(run: Path, gt: Path) -> float:
+    """Metres per registration unit, the scale a perfect alignment would find: true over input depth,
+    median over frame 0's valid static pixels (the registration's world is camera 0 in its input units)."""
+    src = Path(json.loads((run / "inputs.json").read_text())["inputs"])
+    est = np.load(src / "geometry.npz")
+    z_est, ok = est["points"][0][..., 2], est["valid"][0]
+    z_gt = np.load(gt / "geometry.npz")["points"][0][..., 2]
+    ok = ok & ~np.load(gt / "masks.npz")["masks"][0] & (z_est > 1e-6)
+    return float(np.median(z_gt[ok] / z_est[ok]))
 
 
 def evaluate(run: Path, gt: Path, radius_m: float = 1.0) -> dict:
@@ -71,19 +90,21 @@ def evaluate(run: Path, gt: Path, radius_m: float = 1.0) -> dict:
     a = np.load(run / "alignment.npz")
     al = Alignment(a["E"], a["b"], float(a["s"]), a["c"])
     ok = np.isfinite(T[:, 0, 0])
-    C_est = al.apply(np.linalg.inv(T[ok])[:, :3, 3])  # camera centres, aligned frame
+    _, R_Y_cam, C_Y = sim_parts(np.linalg.inv(T[ok]))  # camera poses in Y; per-frame depth scales dropped
+    C_est = al.apply(C_Y)  # camera centres, aligned frame
     C_gt = cams_gt[ok, :3, 3]
     seg_est = np.linalg.norm(np.diff(C_est, axis=0), axis=1).sum()
     seg_gt = np.linalg.norm(np.diff(C_gt, axis=0), axis=1).sum()
     R, t = aligned_to_truth(T, al, cams_gt)
     err = np.linalg.norm(C_est @ R.T + t - C_gt, axis=1)
-    # RPE on consecutive registered frames: relative motion in the true vs estimated camera frames
-    Tw_est = np.linalg.inv(T[ok])
-    Tw_gt = np.linalg.inv(cams_gt[0]) @ cams_gt[ok]
-    rel_e = np.linalg.inv(Tw_est[:-1]) @ Tw_est[1:]
-    rel_g = np.linalg.inv(Tw_gt[:-1]) @ Tw_gt[1:]
-    rpe_t = np.linalg.norm(rel_e[:, :3, 3] * al.s - rel_g[:, :3, 3], axis=1)
-    cos = (np.einsum("nij,nij->n", rel_e[:, :3, :3], rel_g[:, :3, :3]) - 1) / 2
+    # RPE on consecutive registered frames: the relative motion in the earlier camera's axes, metric
+    R_gt = cams_gt[ok, :3, :3]
+    rel_t_e = np.einsum("nji,nj->ni", R_Y_cam[:-1], C_Y[1:] - C_Y[:-1]) * al.s
+    rel_t_g = np.einsum("nji,nj->ni", R_gt[:-1], C_gt[1:] - C_gt[:-1])
+    rpe_t = np.linalg.norm(rel_t_e - rel_t_g, axis=1)
+    rel_e = np.einsum("nji,njk->nik", R_Y_cam[:-1], R_Y_cam[1:])
+    rel_g = np.einsum("nji,njk->nik", R_gt[:-1], R_gt[1:])
+    cos = (np.einsum("nij,nij->n", rel_e, rel_g) - 1) / 2
     rpe_r = np.degrees(np.arccos(np.clip(cos, -1, 1)))
     true_up = cams_gt[0][:3, :3].T @ np.array([0.0, 0.0, 1.0])
     gravity = float(np.degrees(np.arccos(np.clip(al.up_in_Y @ true_up, -1.0, 1.0))))
@@ -97,35 +118,58 @@ def evaluate(run: Path, gt: Path, radius_m: float = 1.0) -> dict:
     scene = trimesh.load(gt / "scene.ply")
     samples, _ = trimesh.sample.sample_surface(scene, 400000, seed=0)
     path = np.load(gt / "robot.npz")["qpos"][:, :2]
-    near = cKDTree(path).query(samples[:, :2])[0] < radius_m
-    seen = _seen_surface(gt, cams_gt)
-    truth = samples[near & (cKDTree(seen).query(samples)[0] < 0.02)]
+    seen, seen_near = _seen_surface(gt, cams_gt, path, radius_m)
+    # the region the pipeline meant to cover: true surface seen by a frame within the radius of the robot
+    # in that frame (eq. 16). The looser region - seen by any frame, within the radius of the robot's path
+    # anywhere - also asks for floor a frame showed while the robot was elsewhere; reported beside it
+    truth = samples[cKDTree(seen_near).query(samples)[0] < 0.02]
+    truth_path = samples[(cKDTree(path).query(samples[:, :2])[0] < radius_m) & (cKDTree(seen).query(samples)[0] < 0.02)]
     props = json.loads((gt / "synth.json").read_text())["props"]
 
-    def mesh_scores(s: float, t_: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        d_acc = distance_to_boxes(s * v @ R.T + t_, props)  # exact: true-surface samples would add their spacing
-        d_comp = cKDTree(s * dense @ R.T + t_).query(truth)[0]
+    def mesh_scores_R(s: float, R_: np.ndarray, t_: np.ndarray, truth: np.ndarray = truth
+                      ) -> tuple[np.ndarray, np.ndarray, float]:
+        d_acc = distance_to_boxes(s * v @ R_.T + t_, props)  # exact: true-surface samples would add their spacing
+        d_comp = cKDTree(s * dense @ R_.T + t_).query(truth)[0]
         prec, rec = float((d_acc < 0.05).mean()), float((d_comp < 0.05).mean())
         return d_acc, d_comp, 0.0 if prec + rec == 0 else 2 * prec * rec / (prec + rec)
 
+    def mesh_scores(s: float, t_: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        return mesh_scores_R(s, R, t_)
+
     d_acc, d_comp, f5 = mesh_scores(1.0, t)
-    # the same with the scale fitted too (a similarity on the camera centres): the mesh's shape alone,
-    # apart from what the automatic scale got wrong
+    _, d_comp_p, f5_p = mesh_scores_R(1.0, R, t, truth_path)
+    # the pipeline's metric scale against the truth: registration units are frame 0's depth units, so
+    # the true factor to metres is the ratio of true to input depth in frame 0 (1 for exact geometry)
+    s_true = _frame0_scale(run, gt) if (run / "inputs.json").is_file() else float("nan")
+    # the mesh once more with that scale corrected: its shape alone, apart from the automatic scale
+    if np.isfinite(s_true):
+        fixed = Alignment(al.E, al.b, s_true, al.c)
+        R_s, t_s = aligned_to_truth(T, fixed, cams_gt)
+        k = s_true / al.s  # aligned frame -> corrected aligned frame: a scaling about the aligned origin
+        d_acc_s, d_comp_s, f5_s = mesh_scores_R(k, R_s, t_s - k * al.c @ R_s.T + fixed.c @ R_s.T)
+    else:
+        d_acc_s, d_comp_s, f5_s = d_acc, d_comp, f5
+    # the scale a similarity fitted to the camera centres asks for: registration error included (the
+    # path of a hand-held camera is short, so a few cm of ATE move it by percent)
     A, B = C_est @ R.T, C_gt
     s_fit = float(((A - A.mean(0)) * (B - B.mean(0))).sum() / ((A - A.mean(0)) ** 2).sum())
-    d_acc_s, d_comp_s, f5_s = mesh_scores(s_fit, B.mean(0) - s_fit * A.mean(0))
     return {
         "ate_m": float(np.sqrt(np.mean(err ** 2))),
         "ate_scale_fitted": False,
         "rpe_trans_m": float(np.mean(rpe_t)),
         "rpe_rot_deg": float(np.mean(rpe_r)),
         "gravity_err_deg": gravity,
-        "scale_err_rel": float(abs(1.0 / s_fit - 1.0)),  # the similarity's scale: true = s_fit x estimated
+        "scale_err_rel": float(abs(al.s / s_true - 1.0)),
+        "scale_err_centres_rel": float(abs(1.0 / s_fit - 1.0)),  # true = s_fit x estimated
         "scale_err_path_rel": float(abs(seg_est / seg_gt - 1.0)),
         "chamfer_m": float(0.5 * (d_acc.mean() + d_comp.mean())),
         "accuracy_m": float(np.median(d_acc)),
         "completeness_m": float(np.median(d_comp)),
         "fscore_5cm": f5,
+        "precision_5cm": float((d_acc < 0.05).mean()),
+        "recall_5cm": float((d_comp < 0.05).mean()),
+        "chamfer_path_region_m": float(0.5 * (d_acc.mean() + d_comp_p.mean())),
+        "fscore_5cm_path_region": f5_p,
         "chamfer_scale_fitted_m": float(0.5 * (d_acc_s.mean() + d_comp_s.mean())),
         "fscore_5cm_scale_fitted": f5_s,
         "frames_registered": int(ok.sum()),

@@ -82,6 +82,39 @@ class ReconstructOptions:
     videos: bool = True
 
 
+def with_overrides(opts: ReconstructOptions, sets: list[str]) -> ReconstructOptions:
+    """Options with 'section.field=value' overrides (sections: registration, mesh, consistency), each value
+    parsed as its field's type - every parameter of §4.3-4.4 reachable from the command line."""
+    import dataclasses
+
+    sections = {f.name: getattr(opts, f.name) for f in dataclasses.fields(opts)
+                if dataclasses.is_dataclass(getattr(opts, f.name)) and f.name != "keypoints"}
+    changes: dict[str, dict] = {}
+    for item in sets:
+        key, sep, raw = item.partition("=")
+        sec, dot, name = key.strip().partition(".")
+        if not sep or not dot or sec not in sections:
+            raise ReconstructError(f"--set {item!r}: expected SECTION.FIELD=VALUE with SECTION one of "
+                                   f"{', '.join(sorted(sections))}")
+        fields = {f.name: f for f in dataclasses.fields(sections[sec])}
+        if name not in fields:
+            raise ReconstructError(f"--set {item!r}: {sec} has no field {name!r} (fields: {', '.join(fields)})")
+        current = getattr(sections[sec], name)
+        try:
+            if isinstance(current, bool):
+                if raw.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError("expected true or false")
+                value: object = raw.lower() in ("true", "1")
+            elif isinstance(current, tuple):
+                value = tuple(type(current[0])(v) for v in raw.split(",")) if current else tuple(raw.split(","))
+            else:
+                value = type(current)(raw)
+        except ValueError as e:
+            raise ReconstructError(f"--set {item!r}: {raw!r} is not a {type(current).__name__} ({e})") from None
+        changes.setdefault(sec, {})[name] = value
+    return dataclasses.replace(opts, **{sec: dataclasses.replace(sections[sec], **c) for sec, c in changes.items()})
+
+
 def _fingerprint(files: list[Path], params: dict) -> str:
     h = hashlib.sha256(json.dumps(params, sort_keys=True, default=str).encode())
     for f in files:

@@ -8,7 +8,8 @@ enough inliers form a pose graph, initialised breadth-first and solved as robust
 weights sqrt(n_inliers) / median residual, T_0 = identity), then smoothed (Savitzky-Golay). Frames the
 graph cannot reach are reported, never invented.
 
-Conventions: T_t (4, 4) maps world to camera t (x_t = R_t y + t_t); the world is camera 0 (T_0 = identity).
+Conventions: T_t (4, 4) maps world to camera t (x_t = s_t R_t y + t_t, a similarity: s_t = 1 for the rigid
+variant); the world is camera 0 (T_0 = identity), so world units are frame 0's depth units.
 """
 
 from __future__ import annotations
@@ -43,8 +44,8 @@ class RegistrationConfig:
     ransac_iters: int = 300
     inlier_m: float = 0.02
     min_inliers: int = 50
-    # not in the paper (it names DIS, not a preset): flow on frames at most this wide, then upsampled; at
-    # 1280x720 the medium preset costs ~0.2 s a pair each way on 2 cores, the fast one at 640 ~15 ms
+    # not in the paper (it names DIS, not a preset): flow on frames at most this wide, sampled bilinearly
+    # at full resolution; the medium preset at 640x360 costs ~12 ms a direction on 2 cores (1280: ~4x)
     flow_preset: str = "medium"
     flow_width: int = 640
     workers: int = 2
@@ -55,6 +56,13 @@ class RegistrationConfig:
     # edge with the solved graph, to within these (see verify_edges, solve_pose_graph)
     verify_m: float = 0.05
     verify_deg: float = 3.0
+    # not in the paper: a monocular estimator's depth scale wanders from frame to frame, and a rigid fit
+    # turns a 1 % scale change at 3 m into a 3 cm translation error on every edge. With scale on, edges
+    # are similarities (Umeyama) and the pose graph solves a scale per frame (frame 0's is 1); off is the
+    # paper's rigid Kabsch. scale_residual_m weighs a log-scale residual as a distance (a scale error
+    # of e moves points at this depth by about e * scale_residual_m).
+    scale: bool = True
+    scale_residual_m: float = 3.0
     savgol_window: int = 9
     savgol_order: int = 2
     seed: int = 0
@@ -77,21 +85,35 @@ class Edge:
 
 @dataclass(slots=True)
 class Registration:
-    T_cam_world: np.ndarray  # (T, 4, 4): world (camera 0) -> camera t; NaN for unregistered frames
+    T_cam_world: np.ndarray  # (T, 4, 4) similarities: world (camera 0) -> camera t; NaN for unregistered frames
     edges: list[Edge]
     unregistered: list[int] = field(default_factory=list)  # frames no edge connects to frame 0
 
     def frame_to_world(self, t: int, points_cam: np.ndarray) -> np.ndarray:
         """Eq. 9 for one frame: (N, 3) camera-t points -> (N, 3) world (camera 0) points, float64."""
-        T = self.T_cam_world[t]
-        return (points_cam.astype(np.float64) - T[:3, 3]) @ T[:3, :3]
+        C = np.linalg.inv(self.T_cam_world[t])
+        return points_cam.astype(np.float64) @ C[:3, :3].T + C[:3, 3]
 
     def world_points(self, points_cam: np.ndarray, frames: list[int] | None = None) -> np.ndarray:
-        """Eq. 9: (F, H, W, 3) camera-frame points of frames (default all) -> world frame, Y = R^T (X - t)."""
-        T = self.T_cam_world if frames is None else self.T_cam_world[frames]
-        R = T[:, :3, :3]
-        t = T[:, :3, 3]
-        return np.einsum("tji,thwj->thwi", R, points_cam - t[:, None, None, :])
+        """Eq. 9: (F, H, W, 3) camera-frame points of frames (default all) -> world frame, Y = T_t^-1 X."""
+        C = np.linalg.inv(self.T_cam_world if frames is None else self.T_cam_world[frames])
+        return np.einsum("tij,thwj->thwi", C[:, :3, :3], points_cam) + C[:, None, None, :3, 3]
+
+
+def sim_parts(T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(..., 4, 4) similarities -> scale (...), rotation (..., 3, 3), translation (..., 3)."""
+    A = T[..., :3, :3]
+    s = np.cbrt(np.linalg.det(A))
+    return s, A / s[..., None, None], T[..., :3, 3]
+
+
+def sim_matrix(s: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Inverse of sim_parts: (..., 4, 4) with s R in the rotation block."""
+    T = np.zeros(np.shape(t)[:-1] + (4, 4))
+    T[..., :3, :3] = np.asarray(s)[..., None, None] * R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
 
 
 def static_masks(robot_masks: np.ndarray, radius_px: int) -> np.ndarray:
@@ -102,59 +124,94 @@ def static_masks(robot_masks: np.ndarray, radius_px: int) -> np.ndarray:
     return np.stack([~cv2.dilate(m.astype(np.uint8), k).astype(bool) for m in robot_masks])
 
 
-def kabsch(x: np.ndarray, y: np.ndarray, w: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """R, t minimising sum w_i |R x_i + t - y_i|^2; x, y (N, 3)."""
+def kabsch(x: np.ndarray, y: np.ndarray, w: np.ndarray | None = None, scale: bool = False
+           ) -> tuple[np.ndarray, np.ndarray, float]:
+    """R, t, s minimising sum w_i |s R x_i + t - y_i|^2; x, y (N, 3). scale=False: s = 1 (Kabsch), else
+    Umeyama's closed form."""
     w = np.ones(len(x)) if w is None else w
     ws = w / w.sum()
     cx, cy = ws @ x, ws @ y
     H = (x - cx).T @ ((y - cy) * ws[:, None])
-    U, _, Vt = np.linalg.svd(H)
+    U, S, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(Vt.T @ U.T))
     R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return R, cy - R @ cx
+    s = 1.0
+    if scale:
+        var = float(ws @ np.einsum("ij,ij->i", x - cx, x - cx))
+        s = float((S[0] + S[1] + d * S[2]) / max(var, 1e-12))
+    return R, cy - s * R @ cx, s
 
 
-def _kabsch_batch(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unweighted Kabsch for a batch of small sets: x, y (K, m, 3) -> R (K, 3, 3), t (K, 3)."""
+def _kabsch_batch(x: np.ndarray, y: np.ndarray, scale: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Unweighted Kabsch (Umeyama with scale) for a batch of small sets: x, y (K, m, 3) -> A (K, 3, 3) = s R,
+    t (K, 3)."""
     cx, cy = x.mean(axis=1), y.mean(axis=1)
     H = np.einsum("kmi,kmj->kij", x - cx[:, None], y - cy[:, None])
-    U, _, Vt = np.linalg.svd(H)
+    U, S, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(np.einsum("kji,klj->kil", Vt, U)))  # det(V U^T)
     D = np.zeros((len(x), 3, 3))
     D[:, 0, 0] = D[:, 1, 1] = 1.0
     D[:, 2, 2] = d
     R = np.einsum("kji,kjl,kml->kim", Vt, D, U)  # V D U^T
+    if scale:
+        var = np.einsum("kmi,kmi->k", x - cx[:, None], x - cx[:, None])
+        R = R * ((S[:, 0] + S[:, 1] + d * S[:, 2]) / np.maximum(var, 1e-12))[:, None, None]
     return R, cy - np.einsum("kij,kj->ki", R, cx)
+
+
+def _sample_triples(n: int, iters: int, rng: np.random.Generator) -> np.ndarray:
+    """(iters, 3) index triples of distinct points (drawn with replacement, repeats redrawn)."""
+    idx = rng.integers(0, n, (iters, 3))
+    for _ in range(10):
+        bad = (idx[:, 0] == idx[:, 1]) | (idx[:, 0] == idx[:, 2]) | (idx[:, 1] == idx[:, 2])
+        if not bad.any():
+            break
+        idx[bad] = rng.integers(0, n, (int(bad.sum()), 3))
+    return idx
+
+
+def _inlier_counts(Rs: np.ndarray, ts: np.ndarray, x: np.ndarray, y: np.ndarray, thresh: float) -> np.ndarray:
+    """(K,) number of pairs with |A_k x + t_k - y| < thresh for each hypothesis; one GEMM per chunk
+    (x (n, 3) against the stacked (3K, 3) rotations) instead of a batched einsum, ~10x faster."""
+    out = np.empty(len(Rs), dtype=np.int64)
+    for k in range(0, len(Rs), 100):  # chunks bound the (n, 3 * chunk) residual array
+        R, t = Rs[k:k + 100], ts[k:k + 100]
+        r = (x @ R.reshape(-1, 3).T).reshape(len(x), len(R), 3) + t[None] - y[:, None]
+        out[k:k + 100] = (np.einsum("nki,nki->kn", r, r) < thresh ** 2).sum(axis=1)
+    return out
 
 
 def ransac_kabsch(x: np.ndarray, y: np.ndarray, cfg: RegistrationConfig, rng: np.random.Generator
                   ) -> tuple[np.ndarray, int, float] | None:
     """Eq. 7 with RANSAC (3-point samples, all hypotheses scored at once) then iterative reweighting;
-    (T_ab, n_inliers, median residual)."""
+    (T_ab (4, 4), a similarity when cfg.scale, n_inliers, median residual)."""
     n = len(x)
     if n < max(cfg.min_inliers, 3):
         return None
-    idx = np.stack([rng.choice(n, 3, replace=False) for _ in range(cfg.ransac_iters)])
-    Rs, ts = _kabsch_batch(x[idx], y[idx])
-    score = np.empty(len(Rs), dtype=np.int64)
-    for k in range(0, len(Rs), 50):  # chunks bound the (chunk, n, 3) residual array
-        r = np.einsum("kij,nj->kni", Rs[k:k + 50], x) + ts[k:k + 50, None] - y
-        score[k:k + 50] = (np.einsum("kni,kni->kn", r, r) < cfg.inlier_m ** 2).sum(axis=1)
-    k = int(np.argmax(score))
-    best = np.linalg.norm(x @ Rs[k].T + ts[k] - y, axis=1) < cfg.inlier_m
+    idx = _sample_triples(n, cfg.ransac_iters, rng)
+    As, ts = _kabsch_batch(x[idx], y[idx], cfg.scale)
+    if cfg.scale:  # 3-point similarities of near-collinear samples have wild scales: not hypotheses
+        sc = np.cbrt(np.linalg.det(As))
+        sane = (sc > 0.7) & (sc < 1.4)
+        As, ts = As[sane], ts[sane]
+        if len(As) == 0:
+            return None
+    # preemptive scoring: every hypothesis on a subset, the best few on all pairs
+    sub = rng.integers(0, n, min(n, 500))
+    top = np.argsort(-_inlier_counts(As, ts, x[sub], y[sub], cfg.inlier_m))[:10]
+    k = int(top[np.argmax(_inlier_counts(As[top], ts[top], x, y, cfg.inlier_m))])
+    best = np.linalg.norm(x @ As[k].T + ts[k] - y, axis=1) < cfg.inlier_m
     if best.sum() < cfg.min_inliers:
         return None
-    R, t = kabsch(x[best], y[best])
+    R, t, sc = kabsch(x[best], y[best], scale=cfg.scale)
     for _ in range(cfg.reweight_iters):  # Cauchy-style weights on the inliers
-        r = np.linalg.norm(x[best] @ R.T + t - y[best], axis=1)
-        R, t = kabsch(x[best], y[best], 1.0 / (1.0 + (r / (0.5 * cfg.inlier_m)) ** 2))
-    r = np.linalg.norm(x @ R.T + t - y, axis=1)
+        r = np.linalg.norm(sc * x[best] @ R.T + t - y[best], axis=1)
+        R, t, sc = kabsch(x[best], y[best], 1.0 / (1.0 + (r / (0.5 * cfg.inlier_m)) ** 2), scale=cfg.scale)
+    r = np.linalg.norm(sc * x @ R.T + t - y, axis=1)
     inl = r < cfg.inlier_m
     if inl.sum() < cfg.min_inliers:
         return None
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    return T, int(inl.sum()), float(np.median(r[inl]))
+    return sim_matrix(np.asarray(sc), R, t), int(inl.sum()), float(np.median(r[inl]))
 
 
 def textured(gray: np.ndarray, min_gradient: float, window_px: int = 9) -> np.ndarray:
@@ -168,50 +225,82 @@ def textured(gray: np.ndarray, min_gradient: float, window_px: int = 9) -> np.nd
     return cv2.blur(mag, (window_px, window_px)) >= min_gradient
 
 
-def _flow(dis, a: np.ndarray, b: np.ndarray, width: int) -> np.ndarray:
-    """(H, W, 2) DIS flow a -> b in full-resolution pixels, computed at most ``width`` pixels wide."""
+def flow_size(shape: tuple[int, int], width: int) -> tuple[int, int]:
+    """(w, h) the flow is computed at: at most ``width`` pixels wide, the frame's aspect kept."""
+    h, w = shape
+    return (w, h) if w <= width else (width, int(round(h * width / w)))
+
+
+def _flow(dis, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(h, w, 2) DIS flow a -> b at flow size (a, b already resized), in flow-size pixels."""
+    return dis.calc(a, b, None)
+
+
+def _sample_flow(f: np.ndarray, u: np.ndarray, v: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
+    """Full-resolution flow (du, dv) at full-resolution pixels (u, v), bilinear in the flow-size field f
+    (k = flow width / frame width); only the sampled points are interpolated, not the whole field."""
     import cv2
 
-    h, w = a.shape
-    if w <= width:
-        return dis.calc(a, b, None)
-    s = width / w
-    size = (width, int(round(h * s)))
-    f = dis.calc(cv2.resize(a, size, interpolation=cv2.INTER_AREA), cv2.resize(b, size, interpolation=cv2.INTER_AREA),
-                 None)
-    return cv2.resize(f, (w, h), interpolation=cv2.INTER_LINEAR) / s
+    n = len(u)
+    if n == 0:
+        return np.zeros(0, np.float32), np.zeros(0, np.float32)
+    rows = -(-n // 1024)  # remap's maps are images: at most 32767 wide, so (rows, 1024), padded
+    x = np.zeros(rows * 1024, np.float32)
+    y = np.zeros(rows * 1024, np.float32)
+    x[:n] = (u + 0.5) * k - 0.5
+    y[:n] = (v + 0.5) * k - 0.5
+    d = cv2.remap(f, x.reshape(rows, 1024), y.reshape(rows, 1024), cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_REPLICATE).reshape(-1, 2)[:n] / k
+    return d[:, 0], d[:, 1]
 
 
-def correspondences(gray_a, gray_b, pts_a, pts_b, ok_a, ok_b, cfg: RegistrationConfig, rng, dis
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) point pairs from DIS flow with the cycle check (eq. 5-6) and the nearest-depth filter."""
-    h, w = gray_a.shape
-    f_ab = _flow(dis, gray_a, gray_b, cfg.flow_width)
-    f_ba = _flow(dis, gray_b, gray_a, cfg.flow_width)
-    v, u = np.nonzero(ok_a)
+def candidates(pts: np.ndarray, ok: np.ndarray, depth_keep: float) -> tuple[np.ndarray, np.ndarray]:
+    """(v, u) int arrays of a frame's pixels that may be matched: usable (ok (H, W)) and among the nearest
+    depth_keep of them (nearer scene points: better depth, larger parallax). Once per frame, not per pair."""
+    v, u = np.nonzero(ok)
     if len(u) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    z = pts_a[v, u, 2]
-    keep = z <= np.quantile(z, cfg.depth_keep)  # nearer scene points: better depth, larger parallax
-    u, v = u[keep], v[keep]
-    pu = u + f_ab[v, u, 0]
-    pv = v + f_ab[v, u, 1]
-    ub, vb = np.rint(pu).astype(int), np.rint(pv).astype(int)
-    inb = (ub >= 0) & (ub < w) & (vb >= 0) & (vb < h)
-    u, v, pu, pv, ub, vb = u[inb], v[inb], pu[inb], pv[inb], ub[inb], vb[inb]
-    back_u = pu + f_ba[vb, ub, 0]
-    back_v = pv + f_ba[vb, ub, 1]
-    good = (np.hypot(back_u - u, back_v - v) < cfg.cycle_px) & ok_b[vb, ub]
-    u, v, ub, vb = u[good], v[good], ub[good], vb[good]
-    if len(u) > cfg.max_samples:
-        pick = rng.choice(len(u), cfg.max_samples, replace=False)
-        u, v, ub, vb = u[pick], v[pick], ub[pick], vb[pick]
-    return pts_a[v, u].astype(np.float64), pts_b[vb, ub].astype(np.float64)
+        return v.astype(np.int32), u.astype(np.int32)
+    z = pts[v, u, 2]
+    keep = z <= np.quantile(z, depth_keep)
+    return v[keep].astype(np.int32), u[keep].astype(np.int32)
+
+
+def correspondences(small_a, small_b, pts_a, pts_b, cand_a: tuple[np.ndarray, np.ndarray], ok_b,
+                    cfg: RegistrationConfig, rng, dis) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) point pairs from DIS flow with the cycle check (eq. 5-6), from frame a's candidates.
+
+    The cycle check runs on a random subset of the candidates 8x max_samples (on all of them when fewer
+    than max_samples of the subset pass): the same distribution as checking every pixel and then sampling, at a
+    fraction of the cost."""
+    h, w = ok_b.shape
+    k = small_a.shape[1] / w
+    f_ab = _flow(dis, small_a, small_b)
+    f_ba = _flow(dis, small_b, small_a)
+    n = len(cand_a[0])
+    # duplicates among 8 x max_samples draws from ~10^5 candidates are rare and harmless
+    first = rng.integers(0, n, 8 * cfg.max_samples) if n > 8 * cfg.max_samples else None
+    for sub in ((first, None) if first is not None else (None,)):
+        v, u = (cand_a[0], cand_a[1]) if sub is None else (cand_a[0][sub], cand_a[1][sub])
+        du, dv = _sample_flow(f_ab, u, v, k)
+        pu, pv = u + du, v + dv
+        ub, vb = np.rint(pu).astype(np.int32), np.rint(pv).astype(np.int32)
+        inb = (ub >= 0) & (ub < w) & (vb >= 0) & (vb < h)
+        u, v, pu, pv, ub, vb = u[inb], v[inb], pu[inb], pv[inb], ub[inb], vb[inb]
+        bu, bv = _sample_flow(f_ba, pu, pv, k)
+        good = (np.hypot(pu + bu - u, pv + bv - v) < cfg.cycle_px) & ok_b[vb, ub]
+        x = pts_a[v[good], u[good]].astype(np.float64)
+        y = pts_b[vb[good], ub[good]].astype(np.float64)
+        if len(x) >= cfg.max_samples:
+            break
+    if len(x) > cfg.max_samples:
+        pick = rng.choice(len(x), cfg.max_samples, replace=False)
+        x, y = x[pick], y[pick]
+    return x, y
 
 
 def _relative_error(T: np.ndarray) -> tuple[float, float]:
-    """(translation [m], rotation [deg]) of a near-identity (4, 4) transform."""
-    cos = np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    """(translation [m], rotation [deg]) of a near-identity (4, 4) similarity."""
+    cos = np.clip((np.trace(sim_parts(T)[1]) - 1.0) / 2.0, -1.0, 1.0)
     return float(np.linalg.norm(T[:3, 3])), float(np.degrees(np.arccos(cos)))
 
 
@@ -269,25 +358,48 @@ def _bfs(n: int, edges: list[Edge]) -> np.ndarray:
     return T0
 
 
-def _edge_residuals(R: np.ndarray, t: np.ndarray, ia: np.ndarray, ib: np.ndarray, Rm_inv: np.ndarray,
-                    tm_inv: np.ndarray) -> np.ndarray:
-    """(E, 6) [rotvec, translation] of T_b T_a^-1 M^-1 for every edge, batched; R (n,3,3), t (n,3)."""
+def _log_so3(R: np.ndarray) -> np.ndarray:
+    """(E, 3, 3) rotations -> (E, 3) rotation vectors; the closed form, several times cheaper than scipy's
+    (the pose graph calls it thousands of times). Accurate away from pi: residual rotations are small."""
+    cos = np.clip((np.einsum("eii->e", R) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    w = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    sin = np.sin(theta)
+    k = np.where(sin > 1e-8, theta / np.where(sin > 1e-8, sin, 1.0), 1.0)
+    return w * k[:, None]
+
+
+def _edge_residuals(s: np.ndarray, R: np.ndarray, t: np.ndarray, ia: np.ndarray, ib: np.ndarray,
+                    M_inv: tuple[np.ndarray, np.ndarray, np.ndarray], scale_m: float) -> np.ndarray:
+    """(E, 7) [rotvec, translation, scale_m * log scale] of T_b T_a^-1 M^-1 for every edge, batched.
+    Poses as parts: s (n,), R (n, 3, 3), t (n, 3); M_inv = (sigma (E,), Q (E, 3, 3), q (E, 3)) the
+    inverted measurements. With T_a^-1 = [R_a^T / s_a, -R_a^T t_a / s_a]:
+    E = [(s_b / s_a) sigma R_b R_a^T Q,  (s_b / s_a) R_b R_a^T (q - t_a) + t_b]."""
+    sig, Q, q = M_inv
+    k = s[ib] / s[ia]
     R_ba = np.einsum("eij,ekj->eik", R[ib], R[ia])
-    t_ba = t[ib] - np.einsum("eij,ej->ei", R_ba, t[ia])
-    R_e = R_ba @ Rm_inv
-    t_e = np.einsum("eij,ej->ei", R_ba, tm_inv) + t_ba
-    return np.concatenate([Rotation.from_matrix(R_e).as_rotvec(), t_e], axis=1)
+    R_e = R_ba @ Q
+    t_e = k[:, None] * np.einsum("eij,ej->ei", R_ba, q - t[ia]) + t[ib]
+    return np.concatenate([_log_so3(R_e), t_e, scale_m * np.log(k * sig)[:, None]], axis=1)
 
 
-def solve_pose_graph(n: int, edges: list[Edge], gate_m: float = 0.05, gate_deg: float = 3.0
-                     ) -> tuple[np.ndarray, list[int], list[Edge]]:
-    """Eq. 8: BFS initialisation from frame 0, robust least squares over the other frames' poses.
+def _to_params(T: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) similarities -> (n, 7) [rotvec, t, log s]."""
+    s, R, t = sim_parts(T)
+    return np.concatenate([Rotation.from_matrix(R).as_rotvec(), t, np.log(s)[:, None]], axis=1)
+
+
+def solve_pose_graph(n: int, edges: list[Edge], gate_m: float = 0.05, gate_deg: float = 3.0, scale: bool = False,
+                     scale_m: float = 3.0) -> tuple[np.ndarray, list[int], list[Edge]]:
+    """Eq. 8: BFS initialisation from frame 0, robust least squares over the other frames' poses (and, with
+    scale, their log scales; frame 0 keeps scale 1).
 
     Returns (T (n,4,4), unreached frames, the edges used). After a first solve, edges whose residual
     exceeds the gate are dropped and the graph solved again, so a wrong edge cannot bend the path.
     """
-    from scipy.sparse import lil_matrix
+    from scipy.sparse import coo_matrix
 
+    dof = 7 if scale else 6
     used = list(edges)
     for _ in range(2):
         T0 = _bfs(n, used)
@@ -300,38 +412,41 @@ def solve_pose_graph(n: int, edges: list[Edge], gate_m: float = 0.05, gate_deg: 
         col[frames] = np.arange(len(frames))
         ia = np.array([e.a for e in used])
         ib = np.array([e.b for e in used])
-        M_inv = np.linalg.inv(np.stack([e.T_ab for e in used]))
+        M_inv = sim_parts(np.linalg.inv(np.stack([e.T_ab for e in used])))
         sw = np.sqrt([e.weight for e in used])
         sw = sw / sw.mean()
-        R = np.repeat(np.eye(3)[None], n, axis=0)
-        t = np.zeros((n, 3))
+        s_all, R_all, t_all = np.ones(n), np.repeat(np.eye(3)[None], n, axis=0), np.zeros((n, 3))
 
-        def poses(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            xr = x.reshape(-1, 6)
-            R[frames] = Rotation.from_rotvec(xr[:, :3]).as_matrix()
-            t[frames] = xr[:, 3:]
-            return R, t
+        def poses(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            xr = x.reshape(-1, dof)
+            R_all[frames] = Rotation.from_rotvec(xr[:, :3]).as_matrix()
+            t_all[frames] = xr[:, 3:6]
+            if scale:
+                s_all[frames] = np.exp(xr[:, 6])
+            return s_all, R_all, t_all
 
         def residuals(x: np.ndarray) -> np.ndarray:
-            Rx, tx = poses(x)
-            return (sw[:, None] * _edge_residuals(Rx, tx, ia, ib, M_inv[:, :3, :3], M_inv[:, :3, 3])).ravel()
+            r = _edge_residuals(*poses(x), ia, ib, M_inv, scale_m)[:, :dof]
+            return (sw[:, None] * r).ravel()
 
-        sparsity = lil_matrix((6 * len(used), 6 * len(frames)), dtype=int)
-        for k, (a, b) in enumerate(zip(ia, ib)):
-            for f in (a, b):
-                if col[f] >= 0:
-                    sparsity[6 * k : 6 * k + 6, 6 * col[f] : 6 * col[f] + 6] = 1
-        x0 = np.concatenate([np.concatenate([Rotation.from_matrix(T0[f, :3, :3]).as_rotvec(), T0[f, :3, 3]])
-                             for f in frames])
+        # each edge's residual block depends on its two frames' parameter blocks (frame 0's are fixed)
+        blk = np.arange(dof)
+        rows, cols = [], []
+        for end in (ia, ib):
+            k = np.flatnonzero(col[end] >= 0)
+            rows.append((dof * k[:, None, None] + blk[None, :, None] + 0 * blk[None, None, :]).ravel())
+            cols.append((dof * col[end][k][:, None, None] + 0 * blk[None, :, None] + blk[None, None, :]).ravel())
+        sparsity = coo_matrix((np.ones(sum(map(len, rows)), int), (np.concatenate(rows), np.concatenate(cols))),
+                              shape=(dof * len(used), dof * len(frames))).tocsr()
+        sparsity.data[:] = 1
+        x0 = _to_params(T0[frames])[:, :dof].ravel()
         sol = least_squares(residuals, x0, loss="soft_l1", f_scale=0.05, max_nfev=100, jac_sparsity=sparsity,
                             x_scale="jac")
-        Rx, tx = poses(sol.x)
+        parts = poses(sol.x)
         T = np.full((n, 4, 4), np.nan)
-        T[seen] = np.eye(4)
-        T[seen, :3, :3] = Rx[seen]
-        T[seen, :3, 3] = tx[seen]
-        r = _edge_residuals(Rx, tx, ia, ib, M_inv[:, :3, :3], M_inv[:, :3, 3])
-        r_t, r_r = np.linalg.norm(r[:, 3:], axis=1), np.degrees(np.linalg.norm(r[:, :3], axis=1))
+        T[seen] = sim_matrix(*(p[seen] for p in parts))
+        r = _edge_residuals(*parts, ia, ib, M_inv, scale_m)
+        r_t, r_r = np.linalg.norm(r[:, 3:6], axis=1), np.degrees(np.linalg.norm(r[:, :3], axis=1))
         bad = (r_t > max(gate_m, 4.0 * float(np.median(r_t)))) | (r_r > max(gate_deg, 4.0 * float(np.median(r_r))))
         if not bad.any():
             break
@@ -349,25 +464,58 @@ def solve_pose_graph(n: int, edges: list[Edge], gate_m: float = 0.05, gate_deg: 
 
 
 def smooth_poses(T: np.ndarray, cfg: RegistrationConfig) -> np.ndarray:
-    """Savitzky-Golay over camera positions and rotation vectors (registered frames, in order)."""
+    """Savitzky-Golay over camera positions, rotation vectors and log scales (registered frames, in order)."""
     ok = np.isfinite(T[:, 0, 0])
     idx = np.flatnonzero(ok)
     win = min(cfg.savgol_window, len(idx) - (1 - len(idx) % 2))
     if win <= cfg.savgol_order:
         return T
-    cams = np.linalg.inv(T[idx])  # camera poses in the world
-    rv = np.unwrap(Rotation.from_matrix(cams[:, :3, :3]).as_rotvec(), axis=0)
-    pos = savgol_filter(cams[:, :3, 3], win, cfg.savgol_order, axis=0)
+    s, R, pos = sim_parts(np.linalg.inv(T[idx]))  # camera poses in the world
+    rv = np.unwrap(Rotation.from_matrix(R).as_rotvec(), axis=0)
+    pos = savgol_filter(pos, win, cfg.savgol_order, axis=0)
     rv = savgol_filter(rv, win, cfg.savgol_order, axis=0)
+    log_s = savgol_filter(np.log(s), win, cfg.savgol_order)
     out = T.copy()
-    for k, i in enumerate(idx):
-        C = np.eye(4)
-        C[:3, :3] = Rotation.from_rotvec(rv[k]).as_matrix()
-        C[:3, 3] = pos[k]
-        out[i] = np.linalg.inv(C)
+    out[idx] = np.linalg.inv(sim_matrix(np.exp(log_s), Rotation.from_rotvec(rv).as_matrix(), pos))
     if ok[0]:  # re-anchor: the world stays camera 0 (T_t <- T_t T_0^-1)
         out[idx] = out[idx] @ np.linalg.inv(out[0])
     return out
+
+
+@dataclass(frozen=True)
+class _PairJob:
+    """Everything an edge needs: flow-size grey frames, point maps, candidates and usable masks per frame."""
+
+    small: list[np.ndarray]
+    points: np.ndarray
+    cand: list[tuple[np.ndarray, np.ndarray]]
+    ok: np.ndarray
+    cfg: RegistrationConfig
+    preset: int
+
+    def edge(self, pair: tuple[int, int], dis) -> Edge | None:
+        a, b = pair
+        rng = np.random.default_rng([self.cfg.seed, a, b])  # per pair: the result does not depend on scheduling
+        x, y = correspondences(self.small[a], self.small[b], self.points[a], self.points[b], self.cand[a],
+                               self.ok[b], self.cfg, rng, dis)
+        fit = ransac_kabsch(x, y, self.cfg, rng)
+        return None if fit is None else Edge(a, b, fit[0], fit[1], fit[2])
+
+
+def _run_pairs(job: _PairJob, pairs: list[tuple[int, int]], workers: int):
+    """Edges (or None) for the pairs, in order, from worker threads (DIS and most of numpy release the
+    GIL). Not processes: forked after OpenCV has started its thread pool, workers deadlock in DIS."""
+    import cv2
+
+    local = threading.local()
+
+    def edge(pair: tuple[int, int]) -> Edge | None:
+        if not hasattr(local, "dis"):  # a DIS instance is not thread-safe: one per worker
+            local.dis = cv2.DISOpticalFlow_create(job.preset)
+        return job.edge(pair, local.dis)
+
+    with ThreadPoolExecutor(max(1, workers)) as pool:
+        yield from pool.map(edge, pairs)
 
 
 def register(frames_rgb: np.ndarray, points: np.ndarray, valid: np.ndarray, robot_masks: np.ndarray,
@@ -388,27 +536,19 @@ def register(frames_rgb: np.ndarray, points: np.ndarray, valid: np.ndarray, robo
               "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}.get(cfg.flow_preset)
     if preset is None:
         raise RegistrationError(f"flow_preset {cfg.flow_preset!r}: expected ultrafast, fast or medium")
-    local = threading.local()
-
-    def edge(pair: tuple[int, int]) -> Edge | None:
-        a, b = pair
-        if not hasattr(local, "dis"):  # a DIS instance is not thread-safe: one per worker
-            local.dis = cv2.DISOpticalFlow_create(preset)
-        rng = np.random.default_rng([cfg.seed, a, b])  # per pair: the result does not depend on scheduling
-        x, y = correspondences(gray[a], gray[b], points[a], points[b], ok[a], ok[b], cfg, rng, local.dis)
-        fit = ransac_kabsch(x, y, cfg, rng)
-        return None if fit is None else Edge(a, b, fit[0], fit[1], fit[2])
-
+    size = flow_size(gray[0].shape, cfg.flow_width)
+    small = [g if size == g.shape[::-1] else cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in gray]
+    cand = [candidates(points[t], ok[t], cfg.depth_keep) for t in range(n)]
+    job = _PairJob(small, points, cand, ok, cfg, preset)
     pairs = [(a, a + g) for g in cfg.gaps for a in range(0, n - g)]
     edges: list[Edge] = []
-    with ThreadPoolExecutor(max(1, cfg.workers)) as pool:  # OpenCV and numpy release the GIL
-        for k, e in enumerate(pool.map(edge, pairs)):
-            if e is not None:
-                edges.append(e)
-            if on_pair is not None:
-                on_pair(k + 1, len(pairs))
+    for k, e in enumerate(_run_pairs(job, pairs, cfg.workers)):
+        if e is not None:
+            edges.append(e)
+        if on_pair is not None:
+            on_pair(k + 1, len(pairs))
     if not edges:
         raise RegistrationError("no frame pair has enough static correspondences to register")
     edges = verify_edges(edges, cfg.verify_m, cfg.verify_deg)
-    T, missing, used = solve_pose_graph(n, edges, cfg.verify_m, cfg.verify_deg)
+    T, missing, used = solve_pose_graph(n, edges, cfg.verify_m, cfg.verify_deg, cfg.scale, cfg.scale_residual_m)
     return Registration(smooth_poses(T, cfg), used, missing)

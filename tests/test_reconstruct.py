@@ -58,3 +58,24 @@ def test_reconstruct_and_evaluate_the_benchmark(tmp_path):
 def test_reconstruct_names_a_missing_input(tmp_path):
     p = _gvhc("reconstruct", str(tmp_path / "run"), "--inputs", str(tmp_path))
     assert p.returncode == 2 and "video.mp4" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_every_parameter_is_settable_and_a_bad_setting_is_named():
+    import pytest
+
+    from offline.reconstruct import ReconstructError, ReconstructOptions, with_overrides
+
+    o = with_overrides(ReconstructOptions(), ["mesh.poisson_depth=8", "registration.scale=false",
+                                              "registration.gaps=1,2,4", "consistency.tol_m=0.1"])
+    assert o.mesh.poisson_depth == 8 and o.registration.scale is False
+    assert o.registration.gaps == (1, 2, 4) and o.consistency.tol_m == 0.1
+    assert ReconstructOptions().mesh.poisson_depth == 7  # the paper's value stays the default
+    for bad, word in (("mesh.depth=8", "no field 'depth'"), ("meshing.voxel_m=0.01", "SECTION"),
+                      ("mesh.poisson_depth=eight", "not a int"), ("registration.scale=maybe", "true or false")):
+        with pytest.raises(ReconstructError, match=word):
+            with_overrides(ReconstructOptions(), [bad])
+
+
+def test_reconstruct_refuses_an_unknown_setting_by_name(tmp_path):
+    p = _gvhc("reconstruct", str(tmp_path / "run"), "--inputs", str(tmp_path), "--set", "mesh.bogus=1")
+    assert p.returncode == 2 and "mesh has no field 'bogus'" in p.stderr and "Traceback" not in p.stderr

@@ -38,9 +38,54 @@ def test_kabsch_recovers_a_known_transform():
     a = 0.7
     R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
     t = np.array([0.3, -0.2, 1.0])
-    Rk, tk = kabsch(x, x @ R.T + t)
+    Rk, tk, sk = kabsch(x, x @ R.T + t)
     np.testing.assert_allclose(Rk, R, atol=1e-12)
     np.testing.assert_allclose(tk, t, atol=1e-12)
+    assert sk == 1.0
+    Rk, tk, sk = kabsch(x, 1.07 * x @ R.T + t, scale=True)  # Umeyama: the similarity, scale included
+    np.testing.assert_allclose(Rk, R, atol=1e-12)
+    np.testing.assert_allclose(tk, t, atol=1e-12)
+    assert abs(sk - 1.07) < 1e-12
+
+
+def test_pose_graph_solves_per_frame_scale_and_keeps_frame_0_at_one():
+    from offline.registration import Edge, sim_matrix, sim_parts, solve_pose_graph
+
+    rng = np.random.default_rng(1)
+    n = 6
+    s_true = np.array([1.0, 1.02, 0.97, 1.05, 1.01, 0.99])
+    T_true = np.stack([sim_matrix(np.asarray(s_true[i]), np.eye(3), np.array([0.1 * i, 0.0, 0.0])) for i in range(n)])
+    edges = []
+    for a in range(n):
+        for b in range(a + 1, min(n, a + 3)):
+            M = T_true[b] @ np.linalg.inv(T_true[a])
+            M[:3, 3] += rng.normal(0, 1e-4, 3)
+            edges.append(Edge(a, b, M, 500, 0.005))
+    T, missing, _ = solve_pose_graph(n, edges, scale=True)
+    assert missing == []
+    s, _, t = sim_parts(T)
+    np.testing.assert_allclose(s, s_true, atol=1e-3)
+    np.testing.assert_allclose(t, T_true[:, :3, 3], atol=1e-3)
+    T_rigid, _, _ = solve_pose_graph(n, edges, scale=False)  # the paper's rigid variant: no scale at all
+    np.testing.assert_allclose(sim_parts(T_rigid)[0], 1.0, atol=1e-9)
+
+
+def test_registration_undoes_per_frame_depth_scale_drift(bench):
+    """A monocular estimator's depth scale wanders: with scale the trajectory is recovered in frame 0's
+    units; the paper's rigid fit turns each frame's scale into translation error."""
+    frames, points, valid, masks, cams = _load(bench)
+    drift = 1.0 + 0.03 * np.sin(np.linspace(0.0, np.pi, len(frames)))  # up to 3 %, frame 0 exact
+    drifted = points * drift[:, None, None, None].astype(np.float32)
+    errs = {}
+    for scale in (True, False):
+        reg = register(frames, drifted, valid, masks, RegistrationConfig(gaps=CFG.gaps, scale=scale))
+        errs[scale] = float(_ate(reg, cams).mean())
+        if scale:
+            from offline.registration import sim_parts
+
+            s = sim_parts(reg.T_cam_world)[0]  # x_t = s_t R_t y + t_t: s_t is frame t's depth scale
+            assert np.abs(s / drift - 1.0).max() < 0.01, (s, drift)
+    assert errs[True] < 0.05 and errs[True] < errs[False], errs
 
 
 def test_registration_with_exact_geometry_tracks_the_camera(bench):

@@ -35,6 +35,7 @@ from offline.pose.fit import FitConfig, FrameFit, FrameFitter, thin
 from offline.pose.interp import bridge, bridge_quat
 from offline.pose.model import PoseModel
 from offline.pose.visibility import Camera
+from offline.registration import Registration
 from offline.run_dir import RunDir
 
 
@@ -155,9 +156,7 @@ class FrameSource:
         if not self.registered[f]:
             return np.zeros((0, 3))
         sel = self.masks[f] & self.valid[f]
-        T = self.T_cam_Y[f]
-        Y = (self.points_cam[f][sel].astype(np.float64) - T[:3, 3]) @ T[:3, :3]
-        return self.alignment.apply(Y)
+        return self.alignment.apply(Registration(self.T_cam_Y, []).frame_to_world(f, self.points_cam[f][sel]))
 
 
 def initial_fit(fitter: FrameFitter, model: PoseModel, pts: np.ndarray, cam: Camera, cfg: EstimateConfig
