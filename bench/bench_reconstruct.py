@@ -1,6 +1,6 @@
 """`make bench-reconstruct`: the full synthetic benchmark (144 frames, 1280x720) through `gvhc reconstruct`,
 with exact geometry and masks and with the default corruption; prints each stage's time and peak memory
-and the evaluation against ground truth. ~20-40 min on 2 cores; the benchmark video is cached in
+and the evaluation against ground truth. ~10 min on 2 cores (rendering the benchmark: ~20 min more); the benchmark video is cached in
 runs/bench-full/ (delete it to re-render).
 
     python bench/bench_reconstruct.py [--frames 144 --width 1280 --height 720] [--out runs/bench-full]
@@ -17,8 +17,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("registration", "consistency", "alignment", "mesh", "scene")
-KEYS = ("ate_m", "rpe_trans_m", "rpe_rot_deg", "gravity_err_deg", "scale_err_rel", "chamfer_m", "accuracy_m",
-        "completeness_m", "fscore_5cm", "frames_registered")
+KEYS = ("ate_m", "rpe_trans_m", "rpe_rot_deg", "gravity_err_deg", "scale_err_rel", "scale_err_centres_rel",
+        "chamfer_m", "accuracy_m", "completeness_m", "fscore_5cm", "chamfer_path_region_m", "fscore_5cm_path_region",
+        "frames_registered")
 
 
 def gvhc(*args: str) -> None:

@@ -11,8 +11,12 @@ with itself, since point maps whose depth drifts violate everywhere (reported as
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from offline.registration import Registration
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,27 +64,28 @@ def violation_fraction(Y_t: np.ndarray, T_cam_Y_s: np.ndarray, K_s: np.ndarray, 
     return float((z[hit] < surf - (cfg.tol_m + cfg.rel_tol * surf)).mean())
 
 
-def check_consistency(points: np.ndarray, static: np.ndarray, T_cam_Y: np.ndarray, K: np.ndarray,
+def check_consistency(points: np.ndarray, static: np.ndarray, reg: "Registration", K: np.ndarray,
                       cfg: ConsistencyConfig = ConsistencyConfig()) -> Consistency:
-    """points (T, H, W, 3) camera frames; static (T, H, W) bool (static and valid); T_cam_Y (T, 4, 4) with NaN
-    rows for unregistered frames; K (T, 3, 3)."""
+    """points (T, H, W, 3) camera frames; static (T, H, W) bool (static and valid); reg the registration
+    (T_cam_world NaN for unregistered frames; its depth bends undone); K (T, 3, 3)."""
+    T_cam_Y = reg.T_cam_world
     rng = np.random.default_rng(cfg.seed)
-    reg = np.flatnonzero(np.isfinite(T_cam_Y[:, 0, 0]))
-    frames = [int(t) for t in reg[:: max(1, cfg.stride)]]
+    registered = np.flatnonzero(np.isfinite(T_cam_Y[:, 0, 0]))
+    frames = [int(t) for t in registered[:: max(1, cfg.stride)]]
     Y = {}
     for t in frames:
         v, u = np.nonzero(static[t])
         if len(u) > cfg.samples:
             pick = rng.choice(len(u), cfg.samples, replace=False)
             v, u = v[pick], u[pick]
-        T = T_cam_Y[t]
-        Y[t] = (points[t][v, u].astype(np.float64) - T[:3, 3]) @ T[:3, :3]
+        Y[t] = reg.frame_to_world(t, points[t][v, u])
     import cv2
 
     # nearest valid depth in a 5x5 neighbourhood: a point rounded onto the background next to an edge
     # is not in front of anything
     kernel = np.ones((5, 5), np.uint8)
-    near = {s: cv2.erode(np.where(static[s], points[s][..., 2], np.inf).astype(np.float32), kernel) for s in frames}
+    near = {s: cv2.erode(np.where(static[s], _depth(reg, points[s], s), np.inf).astype(np.float32), kernel)
+            for s in frames}
     F = len(frames)
     V = np.full((F, F), np.nan)
     for i, t in enumerate(frames):
@@ -88,6 +93,15 @@ def check_consistency(points: np.ndarray, static: np.ndarray, T_cam_Y: np.ndarra
             if i != j:
                 V[i, j] = violation_fraction(Y[t], T_cam_Y[s], K[s], near[s], static[s], cfg)
     return Consistency(frames, V, _changes(frames, V, cfg), _outliers(frames, V, cfg))
+
+
+def _depth(reg: "Registration", points_s: np.ndarray, s: int) -> np.ndarray:
+    """(H, W) depth of frame s in its registered units: its depth bend undone where there is one."""
+    if reg.depth_warp is None:
+        return points_s[..., 2]
+    from offline.depth_warp import apply_warp
+
+    return apply_warp(points_s.reshape(-1, 3).astype(np.float64), reg.depth_warp[s])[:, 2].reshape(points_s.shape[:2])
 
 
 def _outliers(frames: list[int], V: np.ndarray, cfg: ConsistencyConfig) -> list[int]:

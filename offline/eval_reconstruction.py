@@ -19,7 +19,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from offline.alignment import Alignment
-from offline.registration import sim_parts
+from offline.depth_warp import apply_warp
+from offline.registration import load_registration, sim_parts
 
 
 def aligned_to_truth(T_cam_Y: np.ndarray, al: Alignment, T_world_cam_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -76,10 +77,14 @@ def _frame0_scale(run: Path, gt: Path) -> float:
     median over frame 0's valid static pixels (the registration's world is camera 0 in its input units)."""
     src = Path(json.loads((run / "inputs.json").read_text())["inputs"])
     est = np.load(src / "geometry.npz")
-    z_est, ok = est["points"][0][..., 2], est["valid"][0]
-    z_gt = np.load(gt / "geometry.npz")["points"][0][..., 2]
-    ok = ok & ~np.load(gt / "masks.npz")["masks"][0] & (z_est > 1e-6)
-    return float(np.median(z_gt[ok] / z_est[ok]))
+    ok = est["valid"][0] & ~np.load(gt / "masks.npz")["masks"][0]
+    p_est = est["points"][0][ok].astype(np.float64)
+    warp = load_registration(run / "registration.npz").depth_warp
+    if warp is not None:  # the registration's units are frame 0's depth with its bend undone
+        p_est = apply_warp(p_est, warp[0])
+    z_gt = np.load(gt / "geometry.npz")["points"][0][ok][:, 2]
+    good = p_est[:, 2] > 1e-6
+    return float(np.median(z_gt[good] / p_est[good, 2]))
 
 
 def evaluate(run: Path, gt: Path, radius_m: float = 1.0) -> dict:

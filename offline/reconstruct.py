@@ -31,7 +31,8 @@ from offline.consistency import ConsistencyConfig
 from offline.alignment import Alignment, AlignmentError, automatic_alignment, keypoint_alignment
 from offline.meshing import MeshConfig, MeshingError, aggregate_frame, mesh_points, write_stl
 from offline.progress import Progress, Say
-from offline.registration import Registration, RegistrationConfig, register, static_masks
+from offline.registration import (Registration, RegistrationConfig, load_registration, register, save_registration,
+                                  static_masks)
 
 INPUTS = ("video.mp4", "geometry.npz", "masks.npz", "intrinsics.npz")
 
@@ -223,14 +224,13 @@ def reconstruct(inputs: Path, run: Path, opts: ReconstructOptions = ReconstructO
         with Progress("registration: frame pairs", n_pairs, say) as step:
             reg = register(frames_rgb(inputs / "video.mp4"), points, valid, masks, reg_cfg,
                            on_pair=lambda k, n: step(k))
-        np.savez(run / "registration.npz", T_cam_world=reg.T_cam_world, unregistered=np.array(reg.unregistered, int))
+        save_registration(reg, run / "registration.npz")
         if reg.unregistered:
             say(f"reconstruct: frames that could not be registered (no poses invented): {reg.unregistered}")
         return {"edges": len(reg.edges), "unregistered": reg.unregistered}
 
     _stage(run, "registration", inp.files, asdict(reg_cfg), do_registration, say)
-    reg_npz = np.load(run / "registration.npz")
-    reg = Registration(reg_npz["T_cam_world"], [], [int(i) for i in reg_npz["unregistered"]])
+    reg = load_registration(run / "registration.npz")
     ok = np.isfinite(reg.T_cam_world[:, 0, 0])
     registered = np.flatnonzero(ok)
     static = static_masks(masks, reg_cfg.dilation_px) & valid
@@ -240,7 +240,7 @@ def reconstruct(inputs: Path, run: Path, opts: ReconstructOptions = ReconstructO
         from offline.consistency import check_consistency
 
         K = np.load(inputs / "intrinsics.npz")["K"]
-        c = check_consistency(points, static, reg.T_cam_world, K, opts.consistency)
+        c = check_consistency(points, static, reg, K, opts.consistency)
         prev = {f: c.frames[i - 1] for i, f in enumerate(c.frames) if i > 0}
         changes = [[prev[f], f] for f in c.changes]
         for a, b in changes:

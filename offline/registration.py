@@ -17,6 +17,7 @@ from __future__ import annotations
 import threading
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Callable
 from dataclasses import dataclass, field
 
@@ -26,6 +27,7 @@ from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
 from gvhc_runtime.errors import GvhcError
+from offline.depth_warp import apply_warp, estimate_poses, estimate_warps, n_terms
 
 
 class RegistrationError(GvhcError, RuntimeError):
@@ -63,6 +65,15 @@ class RegistrationConfig:
     # of e moves points at this depth by about e * scale_residual_m).
     scale: bool = True
     scale_residual_m: float = 3.0
+    # not in the paper, experimental and off by default: a smooth per-frame depth bend (offline/depth_warp.py)
+    # refined with the poses after the pose graph. On the default-corruption benchmark it took the mesh
+    # from 3.0 to 1.2 cm Chamfer, but it costs ~20 s, flagged false scene changes, and on 144 frames of
+    # warp alone its block-coordinate descent slid into a shrunken solution (41 cm ATE): a joint solve is
+    # the fix. warp_degree=3 switches it on
+    warp_degree: int = 0
+    warp_iters: int = 40
+    warp_ridge: float = 1e-3
+    warp_pairs: int = 400
     savgol_window: int = 9
     savgol_order: int = 2
     seed: int = 0
@@ -88,16 +99,21 @@ class Registration:
     T_cam_world: np.ndarray  # (T, 4, 4) similarities: world (camera 0) -> camera t; NaN for unregistered frames
     edges: list[Edge]
     unregistered: list[int] = field(default_factory=list)  # frames no edge connects to frame 0
+    depth_warp: np.ndarray | None = None  # (T, K) per-frame depth-bend coefficients (offline/depth_warp.py)
 
     def frame_to_world(self, t: int, points_cam: np.ndarray) -> np.ndarray:
-        """Eq. 9 for one frame: (N, 3) camera-t points -> (N, 3) world (camera 0) points, float64."""
+        """Eq. 9 for one frame: (N, 3) camera-t points -> (N, 3) world (camera 0) points, float64; the
+        frame's depth bend undone first."""
         C = np.linalg.inv(self.T_cam_world[t])
-        return points_cam.astype(np.float64) @ C[:3, :3].T + C[:3, 3]
+        X = points_cam.astype(np.float64)
+        if self.depth_warp is not None:
+            X = apply_warp(X, self.depth_warp[t])
+        return X @ C[:3, :3].T + C[:3, 3]
 
     def world_points(self, points_cam: np.ndarray, frames: list[int] | None = None) -> np.ndarray:
         """Eq. 9: (F, H, W, 3) camera-frame points of frames (default all) -> world frame, Y = T_t^-1 X."""
-        C = np.linalg.inv(self.T_cam_world if frames is None else self.T_cam_world[frames])
-        return np.einsum("tij,thwj->thwi", C[:, :3, :3], points_cam) + C[:, None, None, :3, 3]
+        idx = list(range(len(self.T_cam_world))) if frames is None else list(frames)
+        return np.stack([self.frame_to_world(t, p.reshape(-1, 3)).reshape(p.shape) for t, p in zip(idx, points_cam)])
 
 
 def sim_parts(T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -114,6 +130,19 @@ def sim_matrix(s: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     T[..., :3, 3] = t
     T[..., 3, 3] = 1.0
     return T
+
+
+def save_registration(reg: Registration, path: Path) -> Path:
+    np.savez(path, T_cam_world=reg.T_cam_world, unregistered=np.array(reg.unregistered, int),
+             depth_warp=np.zeros((len(reg.T_cam_world), 0)) if reg.depth_warp is None else reg.depth_warp)
+    return path
+
+
+def load_registration(path: Path) -> Registration:
+    """A registration.npz written by save_registration (edges are not kept)."""
+    z = np.load(path)
+    warp = z["depth_warp"] if "depth_warp" in z.files and z["depth_warp"].shape[1] > 0 else None
+    return Registration(z["T_cam_world"], [], [int(i) for i in z["unregistered"]], warp)
 
 
 def static_masks(robot_masks: np.ndarray, radius_px: int) -> np.ndarray:
@@ -493,13 +522,20 @@ class _PairJob:
     cfg: RegistrationConfig
     preset: int
 
-    def edge(self, pair: tuple[int, int], dis) -> Edge | None:
+    def edge(self, pair: tuple[int, int], dis) -> tuple[Edge, np.ndarray, np.ndarray] | None:
+        """The edge and up to cfg.warp_pairs of its inlier correspondences (x_a, x_b), or None."""
         a, b = pair
         rng = np.random.default_rng([self.cfg.seed, a, b])  # per pair: the result does not depend on scheduling
         x, y = correspondences(self.small[a], self.small[b], self.points[a], self.points[b], self.cand[a],
                                self.ok[b], self.cfg, rng, dis)
         fit = ransac_kabsch(x, y, self.cfg, rng)
-        return None if fit is None else Edge(a, b, fit[0], fit[1], fit[2])
+        if fit is None:
+            return None
+        T = fit[0]
+        inl = np.flatnonzero(np.linalg.norm(x @ T[:3, :3].T + T[:3, 3] - y, axis=1) < self.cfg.inlier_m)
+        keep = inl[: self.cfg.warp_pairs] if len(inl) <= self.cfg.warp_pairs else \
+            rng.choice(inl, self.cfg.warp_pairs, replace=False)
+        return Edge(a, b, T, fit[1], fit[2]), x[keep], y[keep]
 
 
 def _run_pairs(job: _PairJob, pairs: list[tuple[int, int]], workers: int):
@@ -509,7 +545,7 @@ def _run_pairs(job: _PairJob, pairs: list[tuple[int, int]], workers: int):
 
     local = threading.local()
 
-    def edge(pair: tuple[int, int]) -> Edge | None:
+    def edge(pair: tuple[int, int]):
         if not hasattr(local, "dis"):  # a DIS instance is not thread-safe: one per worker
             local.dis = cv2.DISOpticalFlow_create(job.preset)
         return job.edge(pair, local.dis)
@@ -542,13 +578,31 @@ def register(frames_rgb: np.ndarray, points: np.ndarray, valid: np.ndarray, robo
     job = _PairJob(small, points, cand, ok, cfg, preset)
     pairs = [(a, a + g) for g in cfg.gaps for a in range(0, n - g)]
     edges: list[Edge] = []
-    for k, e in enumerate(_run_pairs(job, pairs, cfg.workers)):
-        if e is not None:
-            edges.append(e)
+    corr: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+    for k, res in enumerate(_run_pairs(job, pairs, cfg.workers)):
+        if res is not None:
+            edges.append(res[0])
+            corr[(res[0].a, res[0].b)] = res[1], res[2]
         if on_pair is not None:
             on_pair(k + 1, len(pairs))
     if not edges:
         raise RegistrationError("no frame pair has enough static correspondences to register")
     edges = verify_edges(edges, cfg.verify_m, cfg.verify_deg)
     T, missing, used = solve_pose_graph(n, edges, cfg.verify_m, cfg.verify_deg, cfg.scale, cfg.scale_residual_m)
-    return Registration(smooth_poses(T, cfg), used, missing)
+    warp = None
+    if cfg.warp_degree > 0 and cfg.warp_iters > 0:
+        T, warp = _refine_warps(n, corr, T, used, cfg)
+    return Registration(smooth_poses(T, cfg), used, missing, warp)
+
+
+def _refine_warps(n: int, corr: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]], T: np.ndarray,
+                  used: list[Edge], cfg: RegistrationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame depth bends (offline/depth_warp.py) and poses refined together on the pose graph's edges'
+    correspondences, starting from its solution: (T (n, 4, 4), coefficients (n, K))."""
+    coeffs = np.zeros((n, n_terms(cfg.warp_degree)))
+    keys = [(e.a, e.b) for e in used if np.isfinite(T[e.a, 0, 0]) and np.isfinite(T[e.b, 0, 0])]
+    data = [(a, b, *corr[(a, b)]) for a, b in keys]
+    for _ in range(cfg.warp_iters):  # block-coordinate descent on the correspondences: bends, then poses
+        coeffs = estimate_warps(data, T, coeffs, cfg.warp_ridge)
+        T = estimate_poses(data, T, coeffs, scale=cfg.scale)
+    return T, coeffs

@@ -16,7 +16,7 @@ import numpy as np
 
 from gvhc_runtime.errors import GvhcError
 from offline.alignment import Alignment
-from offline.registration import Registration
+from offline.registration import Registration, load_registration
 
 
 class RunDirError(GvhcError, FileNotFoundError):
@@ -63,9 +63,14 @@ class RunDir:
         return np.load(_need(self.inputs / "intrinsics.npz", "the camera intrinsics"))["K"]
 
     @cached_property
+    def registration(self) -> Registration:
+        """The camera poses (and per-frame depth bends) of the registration stage."""
+        return load_registration(_need(self.run / "registration.npz", "run gvhc reconstruct"))
+
+    @property
     def T_cam_Y(self) -> np.ndarray:
         """(T, 4, 4): registration frame Y (camera 0) -> camera t; NaN rows for unregistered frames."""
-        return np.load(_need(self.run / "registration.npz", "run gvhc reconstruct"))["T_cam_world"]
+        return self.registration.T_cam_world
 
     @cached_property
     def alignment(self) -> Alignment:
@@ -90,5 +95,5 @@ class RunDir:
         """(H, W, 3) aligned-world points of one registered frame (eq. 9 then eq. 13)."""
         if not self.registered[frame]:
             raise RunDirError(f"{self.run}: frame {frame} has no camera pose (unregistered)")
-        Y = Registration(self.T_cam_Y, []).frame_to_world(frame, self.points_cam[frame].reshape(-1, 3))
+        Y = self.registration.frame_to_world(frame, self.points_cam[frame].reshape(-1, 3))
         return self.alignment.apply(Y).reshape(self.points_cam.shape[1:])

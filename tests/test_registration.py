@@ -152,3 +152,18 @@ def test_scene_chain_registration_alignment_mesh_matches_the_true_scene(bench):
     props = json.loads((bench / "synth.json").read_text())["props"]
     d = _distance_to_scene(v_world, props)
     assert np.percentile(d, 90) < 0.05, np.percentile(d, [50, 90, 99])
+
+
+def test_registration_undoes_a_smooth_per_frame_depth_warp(bench):
+    """The default corruption's warp (2 %, random phase per frame) bends each frame's geometry; a similarity per
+    frame leaves the bend as camera error, the (opt-in) per-frame depth-bend refinement removes most of it."""
+    from offline.synthetic.corrupt import Corruption, corrupt_depth
+
+    frames, points, valid, masks, cams = _load(bench)
+    warped, ok = corrupt_depth(points, valid, Corruption(0.0, 0.0, 0.02, 0.0, 10.0, 0.0, 0.0), np.random.default_rng(0))
+    errs = {}
+    for degree in (3, 0):
+        reg = register(frames, warped, ok, masks, RegistrationConfig(gaps=CFG.gaps, warp_degree=degree))
+        errs[degree] = float(np.sqrt(np.mean(_ate(reg, cams) ** 2)))
+        assert (reg.depth_warp is None) == (degree == 0)
+    assert errs[3] < 0.7 * errs[0], errs

@@ -35,7 +35,6 @@ from offline.pose.fit import FitConfig, FrameFit, FrameFitter, thin
 from offline.pose.interp import bridge, bridge_quat
 from offline.pose.model import PoseModel
 from offline.pose.visibility import Camera
-from offline.registration import Registration
 from offline.run_dir import RunDir
 
 
@@ -138,6 +137,7 @@ class FrameSource:
         self.masks = run.masks
         self.K = run.K
         self.T_cam_Y = run.T_cam_Y
+        self.registration = run.registration
         self.T_world_cam = run.T_world_cam()
         self.alignment = run.alignment
         self.registered = run.registered
@@ -156,7 +156,7 @@ class FrameSource:
         if not self.registered[f]:
             return np.zeros((0, 3))
         sel = self.masks[f] & self.valid[f]
-        return self.alignment.apply(Registration(self.T_cam_Y, []).frame_to_world(f, self.points_cam[f][sel]))
+        return self.alignment.apply(self.registration.frame_to_world(f, self.points_cam[f][sel]))
 
 
 def initial_fit(fitter: FrameFitter, model: PoseModel, pts: np.ndarray, cam: Camera, cfg: EstimateConfig
