@@ -6,7 +6,6 @@ import numpy as np
 
 from offline.depth_warp import apply_warp, basis, estimate_poses, estimate_warps, n_terms
 from offline.registration import sim_matrix
-from scipy.spatial.transform import Rotation
 
 
 def _scene(n_cams: int = 5, n_pts: int = 600, seed: int = 0):

@@ -50,5 +50,10 @@ def test_real_time_mode_keeps_the_schedule(g1_onnx):
     # every deadline was met or skipped and counted: ticks run + ticks skipped = 500, never more
     assert st.ticks + st.skipped == 500
     assert np.isfinite(st.base_z[: st.ticks]).all()
-    # physics followed the wall clock: simulated time is within two ticks of the scheduled time
-    assert abs(run.bridge.sim_time - 0.998) < 0.0045
+    # physics followed the wall clock: simulated time is within two ticks of the wall time between the first
+    # and the last read (each tick's scheduled time plus its lateness: a host stall delays a tick, and
+    # physics catches up with the clock)
+    last = st.ticks - 1
+    expected = st.t_sched[last] + st.lateness_s[last] - st.lateness_s[0]
+    assert abs(run.bridge.sim_time - expected) < 0.0045, (run.bridge.sim_time, expected)
+    assert run.bridge.sim_time > 0.998 - 0.0045

@@ -174,7 +174,7 @@ class TrackingEnv(VecEnv):
 
     # -- stepping -----------------------------------------------------------------------------------------
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        cfg, N = self.train_cfg, self.num_envs
+        cfg = self.train_cfg
         a = actions.detach().cpu().numpy().astype(np.float64)
         applied = np.where(self.delayed[:, None], self.action, a)
         self.last_action, self.action = self.action, a
