@@ -131,18 +131,15 @@ def evaluate(run: Path, gt: Path, radius_m: float = 1.0) -> dict:
     truth_path = samples[(cKDTree(path).query(samples[:, :2])[0] < radius_m) & (cKDTree(seen).query(samples)[0] < 0.02)]
     props = json.loads((gt / "synth.json").read_text())["props"]
 
-    def mesh_scores_R(s: float, R_: np.ndarray, t_: np.ndarray, truth: np.ndarray = truth
-                      ) -> tuple[np.ndarray, np.ndarray, float]:
+    def mesh_scores(s: float, R_: np.ndarray, t_: np.ndarray, truth: np.ndarray = truth
+                    ) -> tuple[np.ndarray, np.ndarray, float]:
         d_acc = distance_to_boxes(s * v @ R_.T + t_, props)  # exact: true-surface samples would add their spacing
         d_comp = cKDTree(s * dense @ R_.T + t_).query(truth)[0]
         prec, rec = float((d_acc < 0.05).mean()), float((d_comp < 0.05).mean())
         return d_acc, d_comp, 0.0 if prec + rec == 0 else 2 * prec * rec / (prec + rec)
 
-    def mesh_scores(s: float, t_: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        return mesh_scores_R(s, R, t_)
-
-    d_acc, d_comp, f5 = mesh_scores(1.0, t)
-    _, d_comp_p, f5_p = mesh_scores_R(1.0, R, t, truth_path)
+    d_acc, d_comp, f5 = mesh_scores(1.0, R, t)
+    _, d_comp_p, f5_p = mesh_scores(1.0, R, t, truth_path)
     # the pipeline's metric scale against the truth: registration units are frame 0's depth units, so
     # the true factor to metres is the ratio of true to input depth in frame 0 (1 for exact geometry)
     s_true = _frame0_scale(run, gt) if (run / "inputs.json").is_file() else float("nan")
@@ -151,7 +148,7 @@ def evaluate(run: Path, gt: Path, radius_m: float = 1.0) -> dict:
         fixed = Alignment(al.E, al.b, s_true, al.c)
         R_s, t_s = aligned_to_truth(T, fixed, cams_gt)
         k = s_true / al.s  # aligned frame -> corrected aligned frame: a scaling about the aligned origin
-        d_acc_s, d_comp_s, f5_s = mesh_scores_R(k, R_s, t_s - k * al.c @ R_s.T + fixed.c @ R_s.T)
+        d_acc_s, d_comp_s, f5_s = mesh_scores(k, R_s, t_s - k * al.c @ R_s.T + fixed.c @ R_s.T)
     else:
         d_acc_s, d_comp_s, f5_s = d_acc, d_comp, f5
     # the scale a similarity fitted to the camera centres asks for: registration error included (the

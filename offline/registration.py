@@ -260,11 +260,6 @@ def flow_size(shape: tuple[int, int], width: int) -> tuple[int, int]:
     return (w, h) if w <= width else (width, int(round(h * width / w)))
 
 
-def _flow(dis, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(h, w, 2) DIS flow a -> b at flow size (a, b already resized), in flow-size pixels."""
-    return dis.calc(a, b, None)
-
-
 def _sample_flow(f: np.ndarray, u: np.ndarray, v: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
     """Full-resolution flow (du, dv) at full-resolution pixels (u, v), bilinear in the flow-size field f
     (k = flow width / frame width); only the sampled points are interpolated, not the whole field."""
@@ -303,13 +298,10 @@ def correspondences(small_a, small_b, pts_a, pts_b, cand_a: tuple[np.ndarray, np
     fraction of the cost."""
     h, w = ok_b.shape
     k = small_a.shape[1] / w
-    f_ab = _flow(dis, small_a, small_b)
-    f_ba = _flow(dis, small_b, small_a)
-    n = len(cand_a[0])
-    # duplicates among 8 x max_samples draws from ~10^5 candidates are rare and harmless
-    first = rng.integers(0, n, 8 * cfg.max_samples) if n > 8 * cfg.max_samples else None
-    for sub in ((first, None) if first is not None else (None,)):
-        v, u = (cand_a[0], cand_a[1]) if sub is None else (cand_a[0][sub], cand_a[1][sub])
+    f_ab = dis.calc(small_a, small_b, None)  # flow-size fields, in flow-size pixels
+    f_ba = dis.calc(small_b, small_a, None)
+
+    def checked(v: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         du, dv = _sample_flow(f_ab, u, v, k)
         pu, pv = u + du, v + dv
         ub, vb = np.rint(pu).astype(np.int32), np.rint(pv).astype(np.int32)
@@ -317,10 +309,16 @@ def correspondences(small_a, small_b, pts_a, pts_b, cand_a: tuple[np.ndarray, np
         u, v, pu, pv, ub, vb = u[inb], v[inb], pu[inb], pv[inb], ub[inb], vb[inb]
         bu, bv = _sample_flow(f_ba, pu, pv, k)
         good = (np.hypot(pu + bu - u, pv + bv - v) < cfg.cycle_px) & ok_b[vb, ub]
-        x = pts_a[v[good], u[good]].astype(np.float64)
-        y = pts_b[vb[good], ub[good]].astype(np.float64)
-        if len(x) >= cfg.max_samples:
-            break
+        return pts_a[v[good], u[good]].astype(np.float64), pts_b[vb[good], ub[good]].astype(np.float64)
+
+    n = len(cand_a[0])
+    x = y = np.zeros((0, 3))
+    if n > 8 * cfg.max_samples:
+        # duplicates among 8 x max_samples draws from ~10^5 candidates are rare and harmless
+        sub = rng.integers(0, n, 8 * cfg.max_samples)
+        x, y = checked(cand_a[0][sub], cand_a[1][sub])
+    if len(x) < cfg.max_samples:
+        x, y = checked(*cand_a)
     if len(x) > cfg.max_samples:
         pick = rng.choice(len(x), cfg.max_samples, replace=False)
         x, y = x[pick], y[pick]
@@ -591,15 +589,15 @@ def register(frames_rgb: np.ndarray, points: np.ndarray, valid: np.ndarray, robo
     T, missing, used = solve_pose_graph(n, edges, cfg.verify_m, cfg.verify_deg, cfg.scale, cfg.scale_residual_m)
     warp = None
     if cfg.warp_degree > 0 and cfg.warp_iters > 0:
-        T, warp = _refine_warps(n, corr, T, used, cfg)
+        T, warp = _refine_warps(corr, T, used, cfg)
     return Registration(smooth_poses(T, cfg), used, missing, warp)
 
 
-def _refine_warps(n: int, corr: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]], T: np.ndarray,
+def _refine_warps(corr: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]], T: np.ndarray,
                   used: list[Edge], cfg: RegistrationConfig) -> tuple[np.ndarray, np.ndarray]:
     """Per-frame depth bends (offline/depth_warp.py) and poses refined together on the pose graph's edges'
     correspondences, starting from its solution: (T (n, 4, 4), coefficients (n, K))."""
-    coeffs = np.zeros((n, n_terms(cfg.warp_degree)))
+    coeffs = np.zeros((len(T), n_terms(cfg.warp_degree)))
     keys = [(e.a, e.b) for e in used if np.isfinite(T[e.a, 0, 0]) and np.isfinite(T[e.b, 0, 0])]
     data = [(a, b, *corr[(a, b)]) for a, b in keys]
     for _ in range(cfg.warp_iters):  # block-coordinate descent on the correspondences: bends, then poses
