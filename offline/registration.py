@@ -27,7 +27,7 @@ from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
 from gvhc_runtime.errors import GvhcError
-from offline.depth_warp import apply_warp, estimate_poses, estimate_warps, n_terms
+from offline.depth_warp import apply_warp, refine
 
 
 class RegistrationError(GvhcError, RuntimeError):
@@ -331,40 +331,56 @@ def _relative_error(T: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(T[:3, 3])), float(np.degrees(np.arccos(cos)))
 
 
+def _chain(a: int, b: int, out: dict[int, list[Edge]]) -> np.ndarray | None:
+    """Composition a -> b along the fewest edges of ``out`` (forward, frames within [a, b]); None if none."""
+    reach = {a: np.eye(4)}
+    front = [a]
+    while front and b not in reach:
+        nxt = []
+        for f in front:
+            for e in out.get(f, []):
+                if e.b <= b and e.b not in reach:
+                    reach[e.b] = e.T_ab @ reach[f]
+                    nxt.append(e.b)
+        front = nxt
+    return reach.get(b)
+
+
 def verify_edges(edges: list[Edge], tol_m: float, tol_deg: float) -> list[Edge]:
-    """Drop long edges that contradict the shorter ones: (a, b) against (a, m) then (m, b), shortest gaps first.
+    """Drop long edges that contradict the shorter ones: each edge (a, b), shortest gaps first, against the
+    composition of already-verified shorter edges along the fewest hops from a to b.
 
     A wide-gap flow field can lock onto a consistent but wrong match (forward and backward flow agree, so
-    the cycle check passes) and yield a confident edge off by tens of cm; two shorter verified edges
-    through a middle frame expose it. The tolerances grow to 4x the typical discrepancy, so point maps
-    whose depth drifts (every edge a little off) lose only the outliers. Edges with no such triangle are
-    kept: they may be the only bridge.
+    the cycle check passes; a planar floor then fits any in-plane shift) and yield a confident edge off by
+    tens of cm to a metre. Such edges agree with each other, so they must be judged by the short edges, not
+    by a vote. Any chain counts, not only the two half-gap edges: with powers-of-two gaps that triangle is
+    the only one, and one failed half edge would leave a wrong long edge unchecked. The tolerances grow to
+    4x the typical discrepancy, so point maps whose depth bends (every edge a little off) lose only the
+    outliers. Edges with no chain are kept: they may be the only bridge.
     """
-    by_key = {(e.a, e.b): e for e in edges}
-    starts: dict[int, list[Edge]] = {}
-    for e in edges:
-        starts.setdefault(e.a, []).append(e)
+    def discrepancy(e: Edge, out: dict[int, list[Edge]]) -> tuple[float, float] | None:
+        T = _chain(e.a, e.b, out)
+        return None if T is None else _relative_error(np.linalg.inv(T) @ e.T_ab)
 
-    def discrepancies(e: Edge, known: dict[tuple[int, int], Edge]) -> list[tuple[float, float]]:
-        out = []
-        for first in starts.get(e.a, []):
-            second = known.get((first.b, e.b))
-            if first.b < e.b and first is not e and second is not None and second is not e \
-                    and (first.a, first.b) in known:
-                out.append(_relative_error(np.linalg.inv(second.T_ab @ first.T_ab) @ e.T_ab))
-        return out
-
-    typical = [min(d) for e in edges if (d := discrepancies(e, by_key))]
+    ordered = sorted(edges, key=lambda e: (e.b - e.a, e.a))
+    every: dict[int, list[Edge]] = {}
+    typical = []
+    for e in ordered:  # the typical discrepancy, against chains of all shorter edges
+        if (d := discrepancy(e, every)) is not None:
+            typical.append(d)
+        every.setdefault(e.a, []).append(e)
     if typical:
         tol_m = max(tol_m, 4.0 * float(np.median([t for t, _ in typical])))
         tol_deg = max(tol_deg, 4.0 * float(np.median([r for _, r in typical])))
-    kept: dict[tuple[int, int], Edge] = {}
-    for e in sorted(edges, key=lambda e: (e.b - e.a, e.a)):
-        checks = discrepancies(e, kept)
-        if checks and not any(dt < tol_m and dr < tol_deg for dt, dr in checks):
+    kept: list[Edge] = []
+    out: dict[int, list[Edge]] = {}
+    for e in ordered:
+        d = discrepancy(e, out)
+        if d is not None and not (d[0] < tol_m and d[1] < tol_deg):
             continue
-        kept[(e.a, e.b)] = e
-    return list(kept.values())
+        kept.append(e)
+        out.setdefault(e.a, []).append(e)
+    return kept
 
 
 def _bfs(n: int, edges: list[Edge]) -> np.ndarray:
@@ -597,10 +613,6 @@ def _refine_warps(corr: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]], T:
                   used: list[Edge], cfg: RegistrationConfig) -> tuple[np.ndarray, np.ndarray]:
     """Per-frame depth bends (offline/depth_warp.py) and poses refined together on the pose graph's edges'
     correspondences, starting from its solution: (T (n, 4, 4), coefficients (n, K))."""
-    coeffs = np.zeros((len(T), n_terms(cfg.warp_degree)))
     keys = [(e.a, e.b) for e in used if np.isfinite(T[e.a, 0, 0]) and np.isfinite(T[e.b, 0, 0])]
-    data = [(a, b, *corr[(a, b)]) for a, b in keys]
-    for _ in range(cfg.warp_iters):  # block-coordinate descent on the correspondences: bends, then poses
-        coeffs = estimate_warps(data, T, coeffs, cfg.warp_ridge)
-        T = estimate_poses(data, T, coeffs, scale=cfg.scale)
-    return T, coeffs
+    return refine([(a, b, *corr[(a, b)]) for a, b in keys], T, cfg.warp_degree, cfg.warp_iters, cfg.warp_ridge,
+                  cfg.scale)

@@ -70,6 +70,26 @@ def test_pose_graph_solves_per_frame_scale_and_keeps_frame_0_at_one():
     np.testing.assert_allclose(sim_parts(T_rigid)[0], 1.0, atol=1e-9)
 
 
+def test_a_wrong_long_edge_is_judged_by_any_chain_of_short_ones():
+    """Wrong wide-gap edges agree with each other (a floor fits any in-plane shift); the short edges decide.
+    Here the gap-4 edge's two gap-2 halves are missing, so only a chain of gap-1 edges can expose it."""
+    from offline.registration import Edge, verify_edges
+
+    def step(dx: float) -> np.ndarray:
+        M = np.eye(4)
+        M[0, 3] = dx
+        return M
+
+    edges = [Edge(a, a + 1, step(0.1), 500, 0.01) for a in range(8)]
+    edges += [Edge(a, a + 2, step(0.2), 500, 0.01) for a in range(3, 7)]
+    wrong = Edge(0, 4, step(0.4 + 0.8), 900, 0.01)  # 0.8 m off, more inliers than any honest edge
+    right = Edge(4, 8, step(0.4 + 0.01), 500, 0.01)
+    kept = verify_edges(edges + [wrong, right], 0.05, 3.0)
+    assert wrong not in kept and right in kept and all(e in kept for e in edges)
+    lone = Edge(8, 12, step(0.4), 500, 0.01)  # no chain of shorter edges: may be the only bridge, kept
+    assert lone in verify_edges(edges + [lone], 0.05, 3.0)
+
+
 def test_registration_undoes_per_frame_depth_scale_drift(bench):
     """A monocular estimator's depth scale wanders: with scale the trajectory is recovered in frame 0's
     units; the paper's rigid fit turns each frame's scale into translation error."""
