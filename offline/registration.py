@@ -65,11 +65,12 @@ class RegistrationConfig:
     # of e moves points at this depth by about e * scale_residual_m).
     scale: bool = True
     scale_residual_m: float = 3.0
-    # not in the paper, experimental and off by default: a smooth per-frame depth bend (offline/depth_warp.py)
-    # refined with the poses after the pose graph. On the default-corruption benchmark it took the mesh
-    # from 3.0 to 1.2 cm Chamfer, but it costs ~20 s, flagged false scene changes, and on 144 frames of
-    # warp alone its block-coordinate descent slid into a shrunken solution (41 cm ATE): a joint solve is
-    # the fix. warp_degree=3 switches it on
+    # not in the paper, off by default: a smooth per-frame depth bend (offline/depth_warp.py) refined with
+    # the poses after the pose graph; warp_degree=3 switches it on. On the default-corruption benchmark it
+    # took ATE from 1.9 to 1.2 cm, Chamfer from 2.0 to 1.3 cm and the scale error from 1.8 to 0.4 % for
+    # ~4 s of registration, but the motion fitted on it was worse (joint MAE 5.2 -> 6.4 deg, foot
+    # penetration 0.2 -> 0.7 cm), consistency called a false scene change (its first frames then agree
+    # less with the rest) and took 16 s instead of 2 (every pixel bent)
     warp_degree: int = 0
     warp_iters: int = 40
     warp_ridge: float = 1e-3
