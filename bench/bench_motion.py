@@ -87,12 +87,16 @@ def main() -> int:
             r = json.loads(out.read_text())
             meta = json.loads((run / "estimate_motion.json").read_text())
             r.update(fit_ms_median=meta["fit_ms_median"], fit_cpu_ms_median=meta["fit_cpu_ms_median"],
-                     fit_ms_first=meta["fit_ms_first"], estimate_total_s=total)
+                     fit_ms_first=meta["fit_ms_first"], estimate_total_s=total,
+                     work_ms_per_frame=meta["work_ms_per_frame"])
             results[name] = r
             print(f"\n{name} ({r['frames']} frames, {r['frames_trusted']} trusted, world scale "
                   f"{r['world_scale']:.4f})")
             print(f"  fit per frame: median {r['fit_ms_median']:.0f} ms wall, {r['fit_cpu_ms_median']:.0f} ms CPU "
-                  f"(goal < 100); frame 0 {r['fit_ms_first']:.0f} ms; estimate-motion + reference {total:.1f} s")
+                  f"(goal < 100); frame 0 {r['fit_ms_first']:.0f} ms")
+            print(f"  all of it after reading the inputs (model, extraction, fits, scale, bridging): "
+                  f"{r['work_ms_per_frame']:.0f} ms per frame; estimate-motion + reference, reading included: "
+                  f"{total:.1f} s")
             goals = {k: (b, op) for k, b, op in GOALS[kind]}
             for key in ("joint_mae_deg", "root_pos_err_m", "root_rot_err_deg", "contact_f1", "foot_penetration_max_m",
                         "foot_penetration_mesh_max_m", "foot_hover_contact_mesh_max_m", "motion_joint_mae_deg",

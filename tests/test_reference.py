@@ -229,7 +229,39 @@ def test_eval_motion_on_the_small_benchmark(small_run, tmp_path):
     assert r["root_pos_err_m"] < 0.10 and r["root_rot_err_deg"] < 8.0, r
     assert r["contact_f1"] > 0.7, r
     assert r["foot_penetration_mesh_max_m"] < 0.01 and r["foot_hover_contact_mesh_max_m"] < 0.01, r
+    assert r["foot_penetration_max_m"] < 0.01, r  # into the TRUE scene: the repair only saw the mesh
     assert r["frames_trusted"] >= 20, r
+
+
+def test_a_small_benchmark_under_the_default_corruption(tmp_path):
+    """Issues 5 and 6 end to end on corrupted inputs: depth scale and shift drift, a per-frame warp, noise,
+    holes at depth edges, a limb missed on some masks and whole masks missed; scored against the truth."""
+    from offline.synthetic.corrupt import write_corrupted
+
+    gt = tmp_path / "gt"  # 640x360: at 320x240 the corrupted robot is too few points for the joint figures
+    p = _gvhc("synth", "--scene", "blocks", "--out", str(gt), "--frames", "24", "--width", "640", "--height", "360",
+              "--seed", "2")
+    assert p.returncode == 0, p.stderr
+    bad = write_corrupted(gt, tmp_path / "gt-corrupt")
+    run = tmp_path / "run"
+    for args in (("reconstruct", str(run), "--inputs", str(bad), "--gaps", "1,2,4,8,16", "--no-videos"),
+                 ("eval", "reconstruction", str(run), "--gt", str(gt), "--json", str(tmp_path / "scene.json")),
+                 ("estimate-motion", str(run)),
+                 ("eval", "motion", str(run), "--gt", str(gt), "--json", str(tmp_path / "motion.json"))):
+        p = _gvhc(*args)
+        assert p.returncode == 0, (args[0], p.stderr[-2000:])
+    scene = json.loads((tmp_path / "scene.json").read_text())
+    motion = json.loads((tmp_path / "motion.json").read_text())
+    # the scene: issue 5's bounds for the corrupted benchmark hold here too (measured: ATE 1.9 cm, gravity
+    # 0.2 deg, scale 0.9 %, Chamfer 1.5 cm, F 0.99)
+    assert scene["ate_m"] < 0.05 and scene["gravity_err_deg"] < 2.0 and scene["scale_err_rel"] < 0.05, scene
+    assert scene["chamfer_m"] < 0.04 and scene["fscore_5cm"] > 0.8, scene
+    # the motion: 24 frames from one side are a harder case than the 144-frame benchmark (5.2 deg there;
+    # here 14 deg, most of it an arm the corrupted depth leaves ambiguous, and 5.5 deg with exact inputs),
+    # so these guard against regressions rather than restate issue 6's figures
+    assert motion["joint_mae_deg"] < 20.0 and motion["root_pos_err_m"] < 0.08, motion
+    assert motion["foot_penetration_max_m"] < 0.01 and motion["foot_penetration_mesh_max_m"] < 0.01, motion
+    assert motion["frames_trusted"] >= 18, motion
 
 
 def test_reference_render_writes_a_side_by_side_video(small_run, tmp_path):

@@ -324,6 +324,7 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
     t_load = time.perf_counter()
     src = FrameSource(run)
     progress(f"estimate-motion: {src.n_frames} frames loaded in {time.perf_counter() - t_load:.1f} s")
+    t_work = time.perf_counter()  # everything after reading the inputs: the model, every frame, the scale
     model = PoseModel(load_robot_config(cfg.robot), n_points=cfg.n_surface_points)
     fitter = FrameFitter(model, cfg.fit)
     # frame 0 starts far from the answer (the default arms): the model -> data term pulls limbs to the data
@@ -401,6 +402,7 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
     joints = np.clip(joints, model.lower, model.upper)
     motion = Motion(fps, t, kappa * pos, quat, joints, model.cfg.joint_names, ok, group_ok, model.group_names,
                     np.minimum(inl, cov), inl, cov, np.where(ok, sigma, np.nan), npts, ms, kappa)
+    work_s = time.perf_counter() - t_work
     motion.save(run_dir / "motion.npz")
     write_scene(run_dir, kappa, model, model.q_from(motion.root_pos_w[0], quat[0], joints[0]))
     fitted = ms[npts >= cfg.min_points]
@@ -412,6 +414,8 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
         "fit_ms_median": float(np.median(fitted)) if fitted.size else None,
         "fit_cpu_ms_median": float(np.median(cpu_ms[npts >= cfg.min_points])) if fitted.size else None,
         "fit_ms_first": float(ms[0]), "fit_ms_max": float(fitted.max()) if fitted.size else None,
+        # the whole estimate after loading, per frame: point extraction, fits, retries, scale, bridging
+        "work_s": round(work_s, 3), "work_ms_per_frame": round(1000.0 * work_s / T, 2),
         "per_frame": [{"frame": f, "points": int(npts[f]), "inlier_frac": round(float(inl[f]), 4),
                        "coverage": round(float(cov[f]), 4), "depth_scale": round(float(sigma[f]), 4),
                        "trusted": bool(ok[f]), "fit_ms": round(float(ms[f]), 2),
