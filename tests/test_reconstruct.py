@@ -79,3 +79,67 @@ def test_every_parameter_is_settable_and_a_bad_setting_is_named():
 def test_reconstruct_refuses_an_unknown_setting_by_name(tmp_path):
     p = _gvhc("reconstruct", str(tmp_path / "run"), "--inputs", str(tmp_path), "--set", "mesh.bogus=1")
     assert p.returncode == 2 and "mesh has no field 'bogus'" in p.stderr and "Traceback" not in p.stderr
+
+
+def _keypoint_pixels(gt) -> tuple[list[list[int]], float]:
+    """§4.4's clicks, made from the truth of frame 0: p3 the top of the G1's head, p1 and p2 floor pixels
+    whose midpoint lies under it, and the true distance from that midpoint to p3."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    geo, cam = np.load(gt / "geometry.npz"), np.load(gt / "cameras.npz")
+    T_world_cam = cam["T_world_cam"][0]
+    X_w = geo["points"][0] @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]  # (H, W, 3)
+    valid, robot = geo["valid"][0], np.load(gt / "masks.npz")["masks"][0]
+    r3, c3 = np.unravel_index(np.argmax(np.where(valid & robot, X_w[..., 2], -np.inf)), valid.shape)
+    p3 = X_w[r3, c3]
+    fr, fc = np.nonzero(valid & ~robot & (np.abs(X_w[..., 2]) < 0.003))
+    floor_xy = X_w[fr, fc, :2]
+    d = np.linalg.norm(floor_xy - p3[:2], axis=1)
+    cand = np.nonzero((d > 0.4) & (d < 1.2))[0]
+    miss, j = cKDTree(floor_xy).query(2 * p3[:2] - floor_xy[cand])
+    k = int(np.argmin(miss))
+    i1, i2 = cand[k], j[k]
+    o = 0.5 * (X_w[fr[i1], fc[i1]] + X_w[fr[i2], fc[i2]])
+    pixels = [[int(fc[i1]), int(fr[i1])], [int(fc[i2]), int(fr[i2])], [int(c3), int(r3)]]
+    return pixels, float(np.linalg.norm(p3 - o))
+
+
+def test_manual_keypoint_alignment_from_a_file_or_the_command_line(small_bench, tmp_path):
+    pixels, dist = _keypoint_pixels(small_bench)
+    kp = tmp_path / "keypoints.json"
+    kp.write_text(json.dumps({"frame": 0, "pixels": pixels, "distance_m": dist}))
+    run = tmp_path / "run"
+    common = ("reconstruct", str(run), "--inputs", str(small_bench), "--gaps", "1,2,4,8,16", "--no-videos")
+    p = _gvhc(*common, "--keypoints-file", str(kp))
+    assert p.returncode == 0, p.stderr
+    assert json.loads((run / "alignment.json").read_text())["result"]["mode"] == "keypoints"
+    p = _gvhc("eval", "reconstruction", str(run), "--gt", str(small_bench), "--json", str(tmp_path / "e.json"))
+    assert p.returncode == 0, p.stderr
+    r = json.loads((tmp_path / "e.json").read_text())
+    # the clicks are exact to a pixel here, so gravity and scale come out near-exact (automatic: < 2 deg, 5 %)
+    assert r["gravity_err_deg"] < 0.5 and r["scale_err_rel"] < 0.01, r
+    # the same clicks typed on the command line are the same parameters: nothing is redone
+    inline = " ".join(f"{u},{v}" for u, v in pixels)
+    p = _gvhc(*common, "--keypoints", inline, "--keypoint-distance", repr(dist))
+    assert p.returncode == 0 and "alignment: up to date" in p.stderr and p.stderr.count("up to date") == 5, p.stderr
+    # bad clicks are named, not a traceback
+    import numpy as np
+
+    floor = " ".join(f"{u},{v}" for u, v in pixels[:2])
+    r, c = np.argwhere(~np.load(small_bench / "geometry.npz")["valid"][0])[0]  # the sky: no depth there
+    for args, words in (
+        (("--keypoints", inline, "--keypoint-distance", "1.0", "--keypoint-frame", "99"),
+         "frame 99 is not a registered frame"),
+        (("--keypoints", f"{floor} 9999,30", "--keypoint-distance", "1.0"), "p3 = (9999.0, 30.0) is outside"),
+        (("--keypoints", f"{floor} {c},{r}", "--keypoint-distance", "1.0"), "p3 = (%.1f, %.1f) has no valid point"
+         % (c, r)),
+        (("--keypoints", floor, "--keypoint-distance", "1.0"), "expected three pixels"),
+        (("--keypoints", inline), "needs --keypoint-distance"),
+        (("--keypoints", inline, "--keypoint-distance", "-1"), "must be > 0 m"),
+    ):
+        p = _gvhc(*common, *args)
+        assert p.returncode == 2 and words in p.stderr and "Traceback" not in p.stderr, (args, p.stderr[-800:])
+    kp.write_text('{"pixels": [[1, 2]]}')
+    p = _gvhc(*common, "--keypoints-file", str(kp))
+    assert p.returncode == 2 and str(kp) in p.stderr and "Traceback" not in p.stderr, p.stderr[-800:]
