@@ -1,7 +1,7 @@
 """`make bench-reconstruct`: the full synthetic benchmark (144 frames, 1280x720) through `gvhc reconstruct`,
 with exact geometry and masks and with the default corruption; prints each stage's time and peak memory
-and the evaluation against ground truth. ~10 min on 2 cores (rendering the benchmark: ~20 min more); the benchmark video is cached in
-runs/bench-full/ (delete it to re-render).
+and the evaluation against ground truth. ~6 min on 2 cores (rendering the benchmark and its corrupted copy:
+~1 min more); the benchmark is cached in runs/bench-full/ (delete it to re-render).
 
     python bench/bench_reconstruct.py [--frames 144 --width 1280 --height 720] [--out runs/bench-full]
 """
