@@ -14,8 +14,8 @@ sweeps over all frames at once: given the poses, each frame's c_t is a small rid
 
 Both blocks measure residuals in the observing camera's own units: a frame's corrected point against its
 partner's world point mapped into that camera. Measured in world units, shrinking every frame but the fixed
-frame 0 shrinks every residual, and the descent slides towards that collapse; in camera units a rescale of
-the world changes nothing.
+frame 0 shrinks every residual, and the descent slides towards that collapse; in camera units shrinking the
+world no longer lowers the residuals (frame 0 stays fixed, so it is not an exact invariance).
 """
 
 from __future__ import annotations

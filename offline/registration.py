@@ -54,8 +54,8 @@ class RegistrationConfig:
     # not in the paper: correspondences only where the image has texture to track (see textured)
     min_texture: float = 1.0
     reweight_iters: int = 5
-    # not in the paper: a long edge must agree with two shorter ones through a middle frame, and every
-    # edge with the solved graph, to within these (see verify_edges, solve_pose_graph)
+    # not in the paper: a long edge must agree with the fewest-hop chain of shorter verified edges, and
+    # every edge with the solved graph, to within these (see verify_edges, solve_pose_graph)
     verify_m: float = 0.05
     verify_deg: float = 3.0
     # not in the paper: a monocular estimator's depth scale wanders from frame to frame, and a rigid fit
@@ -332,55 +332,76 @@ def _relative_error(T: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(T[:3, 3])), float(np.degrees(np.arccos(cos)))
 
 
-def _chain(a: int, b: int, out: dict[int, list[Edge]]) -> np.ndarray | None:
-    """Composition a -> b along the fewest edges of ``out`` (forward, frames within [a, b]); None if none."""
-    reach = {a: np.eye(4)}
-    front = [a]
-    while front and b not in reach:
-        nxt = []
-        for f in front:
-            for e in out.get(f, []):
-                if e.b <= b and e.b not in reach:
-                    reach[e.b] = e.T_ab @ reach[f]
-                    nxt.append(e.b)
-        front = nxt
-    return reach.get(b)
+class _Verified:
+    """Verified edges walkable both ways: adj[f] = [(g, T_fg)], T_fg maps frame f's points to frame g's."""
+
+    def __init__(self) -> None:
+        self.adj: dict[int, list[tuple[int, np.ndarray]]] = {}
+
+    def add(self, e: Edge) -> None:
+        self.adj.setdefault(e.a, []).append((e.b, e.T_ab))
+        self.adj.setdefault(e.b, []).append((e.a, np.linalg.inv(e.T_ab)))
+
+    def chain(self, a: int, b: int) -> tuple[np.ndarray, int] | None:
+        """(composition a -> b, hops) along the fewest verified edges, either way, through frames within
+        one gap of [a, b]; None if there is none."""
+        lo, hi = a - (b - a), b + (b - a)
+        reach = {a: np.eye(4)}
+        front, hops = [a], 0
+        while front and b not in reach:
+            hops += 1
+            nxt = []
+            for f in front:
+                for g, T_fg in self.adj.get(f, []):
+                    if lo <= g <= hi and g not in reach:
+                        reach[g] = T_fg @ reach[f]
+                        nxt.append(g)
+            front = nxt
+        return (reach[b], hops) if b in reach else None
 
 
 def verify_edges(edges: list[Edge], tol_m: float, tol_deg: float) -> list[Edge]:
     """Drop long edges that contradict the shorter ones: each edge (a, b), shortest gaps first, against the
-    composition of already-verified shorter edges along the fewest hops from a to b.
+    composition of already-verified edges along the fewest hops from a to b (walked either way).
 
     A wide-gap flow field can lock onto a consistent but wrong match (forward and backward flow agree, so
     the cycle check passes; a planar floor then fits any in-plane shift) and yield a confident edge off by
     tens of cm to a metre. Such edges agree with each other, so they must be judged by the short edges, not
-    by a vote. Any chain counts, not only the two half-gap edges: with powers-of-two gaps that triangle is
-    the only one, and one failed half edge would leave a wrong long edge unchecked. The tolerances grow to
-    4x the typical discrepancy, so point maps whose depth bends (every edge a little off) lose only the
-    outliers. Edges with no chain are kept: they may be the only bridge.
+    by a vote. The chain is not only the two half-gap edges: with powers-of-two gaps that triangle is the
+    only one, and one failed half edge would leave a wrong long edge unchecked. It may step backwards, so a
+    frame whose gap-1 edge failed still has its gap-2 edge checked through its incoming edges (else that
+    edge, unchecked, would vouch for every longer edge out of the frame). The tolerances are 4x the typical
+    discrepancy, so point maps whose depth bends (every edge a little off) lose only the outliers, and grow
+    as sqrt(hops / 2), as drift does along a chain, from the two hops most checks take. Edges with no
+    chain are kept: they may be the only bridge.
     """
-    def discrepancy(e: Edge, out: dict[int, list[Edge]]) -> tuple[float, float] | None:
-        T = _chain(e.a, e.b, out)
-        return None if T is None else _relative_error(np.linalg.inv(T) @ e.T_ab)
+    def discrepancy(e: Edge, verified: _Verified) -> tuple[float, float, int] | None:
+        c = verified.chain(e.a, e.b)
+        if c is None:
+            return None
+        dm, ddeg = _relative_error(np.linalg.inv(c[0]) @ e.T_ab)
+        return dm, ddeg, c[1]
 
     ordered = sorted(edges, key=lambda e: (e.b - e.a, e.a))
-    every: dict[int, list[Edge]] = {}
+    every = _Verified()
     typical = []
     for e in ordered:  # the typical discrepancy, against chains of all shorter edges
         if (d := discrepancy(e, every)) is not None:
             typical.append(d)
-        every.setdefault(e.a, []).append(e)
+        every.add(e)
     if typical:
-        tol_m = max(tol_m, 4.0 * float(np.median([t for t, _ in typical])))
-        tol_deg = max(tol_deg, 4.0 * float(np.median([r for _, r in typical])))
+        tol_m = max(tol_m, 4.0 * float(np.median([t for t, _, _ in typical])))
+        tol_deg = max(tol_deg, 4.0 * float(np.median([r for _, r, _ in typical])))
     kept: list[Edge] = []
-    out: dict[int, list[Edge]] = {}
+    verified = _Verified()
     for e in ordered:
-        d = discrepancy(e, out)
-        if d is not None and not (d[0] < tol_m and d[1] < tol_deg):
-            continue
+        d = discrepancy(e, verified)
+        if d is not None:
+            grow = np.sqrt(max(d[2], 2) / 2.0)
+            if not (d[0] < tol_m * grow and d[1] < tol_deg * grow):
+                continue
         kept.append(e)
-        out.setdefault(e.a, []).append(e)
+        verified.add(e)
     return kept
 
 

@@ -70,24 +70,54 @@ def test_pose_graph_solves_per_frame_scale_and_keeps_frame_0_at_one():
     np.testing.assert_allclose(sim_parts(T_rigid)[0], 1.0, atol=1e-9)
 
 
-def test_a_wrong_long_edge_is_judged_by_any_chain_of_short_ones():
+def _walk(n: int) -> np.ndarray:
+    """(n, 4, 4) world -> camera similarities of a camera that turns and rescales as it goes, so edge
+    compositions do not commute and a composition in the wrong order is caught."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.tile(np.eye(4), (n, 1, 1))
+    for i in range(n):
+        T[i, :3, :3] = (1.0 + 0.01 * i) * Rotation.from_euler("zx", [4.0 * i, 1.5 * i], degrees=True).as_matrix()
+        T[i, :3, 3] = [-0.1 * i, 0.02 * i, 0.01 * i * i]
+    return T
+
+
+def _edge(T: np.ndarray, a: int, b: int, off_m: float = 0.0, inliers: int = 500):
+    from offline.registration import Edge
+
+    T_ab = T[b] @ np.linalg.inv(T[a])
+    T_ab[0, 3] += off_m
+    return Edge(a, b, T_ab, inliers, 0.01)
+
+
+def test_a_wrong_long_edge_is_judged_by_the_fewest_hop_chain_of_short_ones():
     """Wrong wide-gap edges agree with each other (a floor fits any in-plane shift); the short edges decide.
     Here the gap-4 edge's two gap-2 halves are missing, so only a chain of gap-1 edges can expose it."""
-    from offline.registration import Edge, verify_edges
+    from offline.registration import verify_edges
 
-    def step(dx: float) -> np.ndarray:
-        M = np.eye(4)
-        M[0, 3] = dx
-        return M
-
-    edges = [Edge(a, a + 1, step(0.1), 500, 0.01) for a in range(8)]
-    edges += [Edge(a, a + 2, step(0.2), 500, 0.01) for a in range(3, 7)]
-    wrong = Edge(0, 4, step(0.4 + 0.8), 900, 0.01)  # 0.8 m off, more inliers than any honest edge
-    right = Edge(4, 8, step(0.4 + 0.01), 500, 0.01)
+    T = _walk(13)
+    edges = [_edge(T, a, a + 1) for a in range(8)] + [_edge(T, a, a + 2) for a in range(3, 7)]
+    wrong = _edge(T, 0, 4, off_m=0.8, inliers=900)  # 0.8 m off, more inliers than any honest edge
+    right = _edge(T, 4, 8, off_m=0.01)
     kept = verify_edges(edges + [wrong, right], 0.05, 3.0)
     assert wrong not in kept and right in kept and all(e in kept for e in edges)
-    lone = Edge(8, 12, step(0.4), 500, 0.01)  # no chain of shorter edges: may be the only bridge, kept
+    lone = _edge(T, 8, 12)  # no chain of shorter edges: may be the only bridge, kept
     assert lone in verify_edges(edges + [lone], 0.05, 3.0)
+
+
+def test_a_frame_whose_short_edge_failed_is_checked_through_its_incoming_edges():
+    """Frame 4's gap-1 edge failed. Its gap-2 edge is checked backwards through frame 3 (3 -> 4 reversed,
+    then 3 -> 5 -> 6), so a wrong one neither survives nor vouches for the frame's longer edges."""
+    from offline.registration import verify_edges
+
+    T = _walk(13)
+    edges = [_edge(T, a, a + 1) for a in range(12) if a != 4]
+    edges += [_edge(T, a, a + 2) for a in range(11) if a != 4]
+    wrong = _edge(T, 4, 6, off_m=0.6, inliers=900)
+    right = _edge(T, 4, 8, off_m=0.01)
+    kept = verify_edges(edges + [wrong, right], 0.05, 3.0)
+    assert wrong not in kept and right in kept
+    assert [e for e in edges if e not in kept] == []
 
 
 def test_registration_undoes_per_frame_depth_scale_drift(bench):
