@@ -741,7 +741,9 @@ class OsqpFilter:
             tighter than built, so OSQP's residual still leaves the result inside the built rows.
         feas_tol: a solution violating a built row by more than this counts as not converged (DAMP).
         snap_rad: a slot OSQP moved by less than this keeps its commanded value (solver noise).
-        max_iter: OSQP iteration cap.
+        max_iter: OSQP iteration cap. With a time budget the budget binds first (0.5 ms is ~180 iterations
+            here); without one (offline checks) a rare hard projection needs more than 200: 3 in 10,000 random
+            limit-violating targets did, none of 40,000 needed more than 510.
         rate_reference: ``f(state) -> (n,)`` the rate bound's reference; give the layer's own
             (``TargetRateLimit``'s) so that both agree. Default: the filter's own memory (below).
 
@@ -768,7 +770,7 @@ class OsqpFilter:
         tighten_m: float = 1e-3,
         feas_tol: float = 1e-5,
         snap_rad: float = 1e-6,
-        max_iter: int = 200,
+        max_iter: int = 1000,
         rate_reference: Callable[[RobotState], np.ndarray] | None = None,
     ) -> None:
         if model.cfg.n != cfg.n:

@@ -191,6 +191,14 @@ def test_thin_keeps_one_point_per_voxel():
     p = np.array([[0.001, 0, 0], [0.002, 0, 0], [0.02, 0, 0], [0.021, 0, 0], [0.5, 0.5, 0.5]])
     assert len(thin(p, 0.015)) == 3
     assert thin(np.zeros((0, 3)), 0.01).shape == (0, 3)
+    # the packed voxel key keeps the same points as unique rows, negative coordinates and far points included
+    rng = np.random.default_rng(0)
+    for scale in (2.0, 3e4):  # 3e4 m / 0.015 m is past the packed key's range: the unique-rows path
+        q = rng.uniform(-scale, scale, (20000, 3))
+        q = np.concatenate([q, q[:5000] + 1e-4])
+        key = np.floor(q / 0.015).astype(np.int64)
+        _, first = np.unique(key, axis=0, return_index=True)
+        np.testing.assert_array_equal(thin(q, 0.015), q[np.sort(first)])
 
 
 # ---------------------------------------------------------------- interpolation

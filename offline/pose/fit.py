@@ -76,7 +76,11 @@ def thin(points_w: np.ndarray, voxel_m: float) -> np.ndarray:
     if len(points_w) == 0:
         return points_w
     key = np.floor(points_w / voxel_m).astype(np.int64)
-    _, first = np.unique(key, axis=0, return_index=True)
+    if np.abs(key).max() < 1 << 20:  # one int64 per voxel: a 1-D unique is ~6x faster than unique rows
+        key = ((key[:, 0] + (1 << 20)) << 42) | ((key[:, 1] + (1 << 20)) << 21) | (key[:, 2] + (1 << 20))
+        _, first = np.unique(key, return_index=True)
+    else:
+        _, first = np.unique(key, axis=0, return_index=True)
     return points_w[np.sort(first)]
 
 
