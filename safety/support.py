@@ -23,7 +23,8 @@ def support_polygon(points_xy: np.ndarray) -> np.ndarray:
 
     Degenerate input gives a degenerate polygon: one distinct point -> (1, 2), all points on a line -> its two
     extreme points (2, 2). Raises ValueError on an empty or non-finite input. Andrew's monotone chain on
-    plain floats (a foot's few dozen points: ~15 us; numpy per-point indexing would cost ~10x more).
+    plain floats (a foot's few dozen points: ~25 us; numpy per-point indexing would cost ~10x more). A sliver
+    whose area is rounding noise next to its extent (1e-12 of it squared) counts as its segment.
     """
     pts = np.asarray(points_xy, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
@@ -43,7 +44,19 @@ def support_polygon(points_xy: np.ndarray) -> np.ndarray:
         while len(upper) >= 2 and _turn(upper[-2], upper[-1], q) <= 0.0:
             upper.pop()
         upper.append(q)
-    return np.array(lower[:-1] + upper[:-1], dtype=np.float64)  # collinear input: its two ends
+    hull = lower[:-1] + upper[:-1]  # collinear input: its two ends
+    if len(hull) >= 3:
+        # a sliver (three points off a line by 1e-90, say) is a segment, not a support polygon: its signed
+        # area is rounding noise. Its ends are its two farthest vertices (the x order is not along the line).
+        o = hull[0]
+        area2 = sum(_turn(o, a, b) for a, b in zip(hull[1:-1], hull[2:]))
+        ys = [q[1] for q in hull]  # the hull spans the points
+        extent = max(p[-1][0] - p[0][0], max(ys) - min(ys))
+        if area2 <= 1e-12 * extent * extent:
+            far = max(((a, b) for i, a in enumerate(hull) for b in hull[i + 1:]),
+                      key=lambda ab: math.hypot(ab[1][0] - ab[0][0], ab[1][1] - ab[0][1]))
+            hull = sorted(far)
+    return np.array(hull, dtype=np.float64)
 
 
 def _segment_distance(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:

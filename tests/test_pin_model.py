@@ -299,11 +299,24 @@ def test_support_polygon_known_shapes():
 def test_support_polygon_contains_its_points(points):
     pts = np.array(points)
     hull = support_polygon(pts)
-    if len(hull) >= 3:
-        x, y = hull[:, 0], hull[:, 1]
+    if len(hull) >= 3:  # counter-clockwise: positive signed area, taken about a vertex (no cancellation)
+        x, y = (hull - hull[0]).T
         assert np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0
     for p in pts:
         assert point_in_polygon_margin(p, hull) >= -1e-9
+
+
+def test_a_sliver_is_a_segment_not_a_support_polygon():
+    """Three points off a line by 1e-125 m (found by hypothesis): the hull is the segment, not a triangle
+    whose signed area rounds to zero."""
+    hull = support_polygon(np.array([(0.0, -1.0), (1.0, 0.0), (4.1984356409227254e-125, -1.0)]))
+    assert hull.shape == (2, 2)
+    assert point_in_polygon_margin(np.array([0.5, -0.5]), hull) == pytest.approx(0.0, abs=1e-12)
+    # nearly vertical: sorted by x, the points are not in order along the line; the ends still are its ends
+    pts = np.array([(0.0, 0.0), (0.0, 1.0), (7.1049623098409e-91, 0.0)])
+    hull = support_polygon(pts)
+    assert hull.shape == (2, 2) and sorted(hull[:, 1].tolist()) == [0.0, 1.0]
+    assert all(point_in_polygon_margin(p, hull) >= -1e-12 for p in pts)
 
 
 def test_standing_at_default_pose_is_supported(cfg, pm, mj):
