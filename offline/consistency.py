@@ -97,11 +97,9 @@ def check_consistency(points: np.ndarray, static: np.ndarray, reg: "Registration
 
 def _depth(reg: "Registration", points_s: np.ndarray, s: int) -> np.ndarray:
     """(H, W) depth of frame s in its registered units: its depth bend undone where there is one."""
-    if reg.depth_warp is None:
+    if reg.depth_warp is None:  # as is: no float64 copy of every pixel
         return points_s[..., 2]
-    from offline.depth_warp import apply_warp
-
-    return apply_warp(points_s.reshape(-1, 3).astype(np.float64), reg.depth_warp[s])[:, 2].reshape(points_s.shape[:2])
+    return reg.unbent(s, points_s.reshape(-1, 3))[:, 2].reshape(points_s.shape[:2])
 
 
 def _outliers(frames: list[int], V: np.ndarray, cfg: ConsistencyConfig) -> list[int]:

@@ -19,7 +19,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from offline.alignment import Alignment
-from offline.depth_warp import apply_warp
 from offline.registration import load_registration, sim_parts
 
 
@@ -78,10 +77,8 @@ def _frame0_scale(run: Path, gt: Path) -> float:
     src = Path(json.loads((run / "inputs.json").read_text())["inputs"])
     est = np.load(src / "geometry.npz")
     ok = est["valid"][0] & ~np.load(gt / "masks.npz")["masks"][0]
-    p_est = est["points"][0][ok].astype(np.float64)
-    warp = load_registration(run / "registration.npz").depth_warp
-    if warp is not None:  # the registration's units are frame 0's depth with its bend undone
-        p_est = apply_warp(p_est, warp[0])
+    # the registration's units are frame 0's depth with its bend undone
+    p_est = load_registration(run / "registration.npz").unbent(0, est["points"][0][ok])
     z_gt = np.load(gt / "geometry.npz")["points"][0][ok][:, 2]
     good = p_est[:, 2] > 1e-6
     return float(np.median(z_gt[good] / p_est[good, 2]))

@@ -102,14 +102,16 @@ class Registration:
     unregistered: list[int] = field(default_factory=list)  # frames no edge connects to frame 0
     depth_warp: np.ndarray | None = None  # (T, K) per-frame depth-bend coefficients (offline/depth_warp.py)
 
+    def unbent(self, t: int, points_cam: np.ndarray) -> np.ndarray:
+        """(N, 3) camera-t points, float64, with the frame's depth bend undone (as they are without one)."""
+        X = points_cam.astype(np.float64)
+        return X if self.depth_warp is None else apply_warp(X, self.depth_warp[t])
+
     def frame_to_world(self, t: int, points_cam: np.ndarray) -> np.ndarray:
         """Eq. 9 for one frame: (N, 3) camera-t points -> (N, 3) world (camera 0) points, float64; the
         frame's depth bend undone first."""
         C = np.linalg.inv(self.T_cam_world[t])
-        X = points_cam.astype(np.float64)
-        if self.depth_warp is not None:
-            X = apply_warp(X, self.depth_warp[t])
-        return X @ C[:3, :3].T + C[:3, 3]
+        return self.unbent(t, points_cam) @ C[:3, :3].T + C[:3, 3]
 
     def world_points(self, points_cam: np.ndarray, frames: list[int] | None = None) -> np.ndarray:
         """Eq. 9: (F, H, W, 3) camera-frame points of frames (default all) -> world frame, Y = T_t^-1 X."""
@@ -214,7 +216,7 @@ def _inlier_counts(Rs: np.ndarray, ts: np.ndarray, x: np.ndarray, y: np.ndarray,
 def ransac_kabsch(x: np.ndarray, y: np.ndarray, cfg: RegistrationConfig, rng: np.random.Generator
                   ) -> tuple[np.ndarray, int, float] | None:
     """Eq. 7 with RANSAC (3-point samples, all hypotheses scored at once) then iterative reweighting;
-    (T_ab (4, 4), a similarity when cfg.scale, n_inliers, median residual)."""
+    (T_ab (4, 4), a similarity when cfg.scale, n_inliers, median residual, inlier mask (N,))."""
     n = len(x)
     if n < max(cfg.min_inliers, 3):
         return None
@@ -241,7 +243,7 @@ def ransac_kabsch(x: np.ndarray, y: np.ndarray, cfg: RegistrationConfig, rng: np
     inl = r < cfg.inlier_m
     if inl.sum() < cfg.min_inliers:
         return None
-    return sim_matrix(np.asarray(sc), R, t), int(inl.sum()), float(np.median(r[inl]))
+    return sim_matrix(np.asarray(sc), R, t), int(inl.sum()), float(np.median(r[inl])), inl
 
 
 def textured(gray: np.ndarray, min_gradient: float, window_px: int = 9) -> np.ndarray:
@@ -559,7 +561,8 @@ class _PairJob:
     preset: int
 
     def edge(self, pair: tuple[int, int], dis) -> tuple[Edge, np.ndarray, np.ndarray] | None:
-        """The edge and up to cfg.warp_pairs of its inlier correspondences (x_a, x_b), or None."""
+        """The edge and, for the depth bend, up to cfg.warp_pairs of its inlier correspondences (x_a, x_b)
+        (none when the bend is off), or None."""
         a, b = pair
         rng = np.random.default_rng([self.cfg.seed, a, b])  # per pair: the result does not depend on scheduling
         x, y = correspondences(self.small[a], self.small[b], self.points[a], self.points[b], self.cand[a],
@@ -567,11 +570,12 @@ class _PairJob:
         fit = ransac_kabsch(x, y, self.cfg, rng)
         if fit is None:
             return None
-        T = fit[0]
-        inl = np.flatnonzero(np.linalg.norm(x @ T[:3, :3].T + T[:3, 3] - y, axis=1) < self.cfg.inlier_m)
-        keep = inl[: self.cfg.warp_pairs] if len(inl) <= self.cfg.warp_pairs else \
-            rng.choice(inl, self.cfg.warp_pairs, replace=False)
-        return Edge(a, b, T, fit[1], fit[2]), x[keep], y[keep]
+        e = Edge(a, b, fit[0], fit[1], fit[2])
+        if self.cfg.warp_degree <= 0:
+            return e, x[:0], y[:0]
+        inl = np.flatnonzero(fit[3])
+        keep = inl if len(inl) <= self.cfg.warp_pairs else rng.choice(inl, self.cfg.warp_pairs, replace=False)
+        return e, x[keep], y[keep]
 
 
 def _run_pairs(job: _PairJob, pairs: list[tuple[int, int]], workers: int):

@@ -136,15 +136,14 @@ class FrameSource:
         self.valid = run.valid
         self.masks = run.masks
         self.K = run.K
-        self.T_cam_Y = run.T_cam_Y
         self.registration = run.registration
         self.T_world_cam = run.T_world_cam()
         self.alignment = run.alignment
         self.registered = run.registered
         T, H, W = self.masks.shape
-        if self.points_cam.shape[:3] != (T, H, W) or len(self.T_cam_Y) != T:
+        if self.points_cam.shape[:3] != (T, H, W) or len(self.registration.T_cam_world) != T:
             raise MotionError(f"{run.run}: point maps {self.points_cam.shape[:3]}, masks {self.masks.shape} and "
-                              f"registration ({len(self.T_cam_Y)} frames) disagree")
+                              f"registration ({len(self.registration.T_cam_world)} frames) disagree")
         self.n_frames, self.height, self.width = T, H, W
 
     def camera(self, f: int) -> Camera:
