@@ -27,7 +27,7 @@ class _Keep:
         self.pairs = []
 
     def append(self, state, cmd, mode, **kw):
-        self.pairs.append((state, cmd.copy(), Mode(mode)))
+        self.pairs.append((state.copy(), cmd.copy(), Mode(mode)))  # both are the loop's reused buffers
 
     def event(self, *a):
         pass

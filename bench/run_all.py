@@ -12,6 +12,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 BENCHES = [
     ("runtime: tick compute, ONNX, lockstep speed vs a bare loop, start-up, memory", ["bench/bench_runtime.py"]),
+    ("real time: 500 Hz quiet and beside two CPU hogs (MuJoCo wall clock, DDS, Zenoh)", ["bench/bench_realtime.py"]),
     ("safety: full check set per tick", ["bench/bench_safety.py"]),
     ("safety: OSQP filter", ["bench/bench_osqp.py"]),
     ("safety: Pinocchio model", ["bench/bench_pin.py"]),

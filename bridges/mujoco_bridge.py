@@ -20,6 +20,7 @@ from gvhc_runtime.records import BasePose, JointCommand, RobotState
 from gvhc_runtime.robot_config import RobotConfig
 
 InitialPose = Literal["default", "zero"]
+_NO_REMOTE = bytes(40)
 
 
 class _SimClock:
@@ -58,13 +59,13 @@ class MujocoBridge:
         self._vadr = self.idx.dof_adr[act]
         self._aid = self.idx.act_id[act]
         self._effort = cfg.effort_limit[act].copy()
+        self._neg_effort = -self._effort
         # the command the motors currently apply (active joints only); starts limp
         na = int(act.sum())
-        self._q_des = np.zeros(na)
-        self._dq_des = np.zeros(na)
-        self._tau_ff = np.zeros(na)
-        self._kp = np.zeros(na)
-        self._kd = np.zeros(na)
+        # rows q*, dq*, tau_ff, kp, kd: a packed command's layout, so write() is one copy
+        self._pd: np.ndarray | None = np.zeros((5, na)) if act.all() else None
+        pd = self._pd if self._pd is not None else np.zeros((5, na))
+        self._q_des, self._dq_des, self._tau_ff, self._kp, self._kd = pd
         self._tick = 0
         site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, cfg.imu_site)
         if self.model.site_bodyid[site] != self.idx.base_body:
@@ -75,6 +76,14 @@ class MujocoBridge:
         self._R_imu_base = R.reshape(3, 3).T.copy()
         self._imu_is_base = bool(np.allclose(self._q_base_imu, [1.0, 0.0, 0.0, 0.0], atol=1e-12))
         self._all_active = bool(act.all())
+        # what read() and ground_truth() return, refilled in place every call (the contract: valid until the
+        # next call; copy to keep)
+        self._state = RobotState.packed_zeros(n)
+        self._gt = BasePose()
+        self._vel_w = np.zeros(3)
+        self._quat_inv = np.zeros(4)
+        self._tau = np.zeros(na)  # explicit PD scratch
+        self._tmp = np.zeros(na)
         self._clock: Clock = _SimClock(self) if lockstep else WallClock()
         self._wall_offset: float | None = None
         self.lockstep = lockstep
@@ -120,44 +129,47 @@ class MujocoBridge:
         return self._steps * self._dt
 
     def read(self) -> RobotState:
+        """The state now (lockstep) or at the wall time (real time): one RobotState, refilled each call."""
         if not self.lockstep:
             # simulated time starts at the first read, not at construction, so set-up time is not simulated
             if self._wall_offset is None:
                 self._wall_offset = self._clock.now() - self.sim_time
             self.step_until(self._clock.now() - self._wall_offset)
         d = self.data
-        if self._all_active:  # one gather per array instead of zeros + scatter
-            q = d.qpos.take(self._qadr)
-            dq = d.qvel.take(self._vadr)
-            tau = d.actuator_force.take(self._aid)
+        st = self._state
+        if self._all_active:  # one gather per array, straight into the state's arrays
+            d.qpos.take(self._qadr, out=st.q)
+            d.qvel.take(self._vadr, out=st.dq)
+            d.actuator_force.take(self._aid, out=st.tau_est)
         else:
-            q, dq, tau = np.zeros(self._n), np.zeros(self._n), np.zeros(self._n)
-            q[self._act] = d.qpos[self._qadr]
-            dq[self._act] = d.qvel[self._vadr]
-            tau[self._act] = d.actuator_force[self._aid]
+            st.q[self._act] = d.qpos[self._qadr]
+            st.dq[self._act] = d.qvel[self._vadr]
+            st.tau_est[self._act] = d.actuator_force[self._aid]
         i = self.idx
         self._tick += 1
         # MuJoCo fills sensordata before integrating, so after mj_step it is one physics step old; orientation
         # and rate are taken from the integrated state instead (the IMU site is rigid on the base body)
         if self._imu_is_base:
-            quat = d.qpos[3:7].copy()
-            gyro = d.qvel[3:6].copy()
+            st.quat_wxyz[:] = d.qpos[3:7]
+            st.gyro[:] = d.qvel[3:6]
         else:
-            quat = np.empty(4)
-            mujoco.mju_mulQuat(quat, d.qpos[3:7], self._q_base_imu)
-            gyro = self._R_imu_base @ d.qvel[3:6]
-        return RobotState(
-            t=self.sim_time,
-            tick=self._tick,
-            q=q,
-            dq=dq,
-            tau_est=tau,
-            quat_wxyz=quat,
-            gyro=gyro,
-            acc=d.sensordata[i.imu_acc_adr : i.imu_acc_adr + 3].copy(),
-        )
+            mujoco.mju_mulQuat(st.quat_wxyz, d.qpos[3:7], self._q_base_imu)
+            np.matmul(self._R_imu_base, d.qvel[3:6], out=st.gyro)
+        st.acc[:] = d.sensordata[i.imu_acc_adr : i.imu_acc_adr + 3]
+        st.t = self.sim_time
+        st.tick = self._tick
+        st.remote = _NO_REMOTE
+        return st
 
     def write(self, cmd: JointCommand) -> None:
+        """Copy the command into the motors' registers (cmd is not kept)."""
+        if self._all_active and self._pd is not None and cmd.packed is not None:
+            np.copyto(self._pd, cmd.packed)
+            if self.opts.pd_model == "implicit":
+                bias = self.model.actuator_biasprm
+                bias[self._aid, 1] = -self._kp
+                bias[self._aid, 2] = -self._kd
+            return
         a = self._act
         self._q_des[:] = cmd.q[a]
         self._dq_des[:] = cmd.dq[a]
@@ -170,13 +182,15 @@ class MujocoBridge:
             bias[self._aid, 2] = -self._kd
 
     def ground_truth(self) -> BasePose:
-        d = self.data
-        quat = d.qpos[3:7].copy()
-        # free-joint linear velocity is in the world frame; rotate into the pelvis frame
-        R = np.empty(9)
-        mujoco.mju_quat2Mat(R, quat)
-        lin_vel_b = R.reshape(3, 3).T @ d.qvel[0:3]
-        return BasePose(pos_w=d.qpos[0:3].copy(), quat_wxyz=quat, lin_vel_b=lin_vel_b)
+        """The pelvis pose and body-frame velocity now: one BasePose, refilled each call."""
+        d, gt = self.data, self._gt
+        gt.pos_w[:] = d.qpos[0:3]
+        gt.quat_wxyz[:] = d.qpos[3:7]
+        # free-joint linear velocity is in the world frame; rotate it into the pelvis frame
+        mujoco.mju_negQuat(self._quat_inv, gt.quat_wxyz)
+        self._vel_w[:] = d.qvel[0:3]
+        mujoco.mju_rotVecQuat(gt.lin_vel_b, self._vel_w, self._quat_inv)
+        return gt
 
     def close(self) -> None:
         pass
@@ -186,10 +200,16 @@ class MujocoBridge:
         """One physics step with the motor law of the current command."""
         d = self.data
         if self.opts.pd_model == "explicit":
-            tau = self._kp * (self._q_des - d.qpos[self._qadr])
-            tau += self._kd * (self._dq_des - d.qvel[self._vadr])
+            tau, tmp = self._tau, self._tmp
+            d.qpos.take(self._qadr, out=tau)
+            np.subtract(self._q_des, tau, out=tau)
+            np.multiply(tau, self._kp, out=tau)
+            d.qvel.take(self._vadr, out=tmp)
+            np.subtract(self._dq_des, tmp, out=tmp)
+            np.multiply(tmp, self._kd, out=tmp)
+            tau += tmp
             tau += self._tau_ff
-            np.clip(tau, -self._effort, self._effort, out=tau)
+            np.clip(tau, self._neg_effort, self._effort, out=tau)
             d.ctrl[self._aid] = tau
         else:
             d.ctrl[self._aid] = self._kp * self._q_des + self._kd * self._dq_des + self._tau_ff

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gvhc_runtime.records import JointCommand, RobotState
+from gvhc_runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
 
 
 class PassiveController:
@@ -14,8 +14,9 @@ class PassiveController:
     def reset(self, state: RobotState) -> None:
         pass
 
-    def step(self, state: RobotState) -> JointCommand:
-        return self._cmd
+    def step(self, state: RobotState, out: JointCommand) -> StepInfo:
+        out.assign(self._cmd)
+        return NO_STEP_INFO
 
 
 class DampingController:
@@ -32,7 +33,6 @@ class DampingController:
     def reset(self, state: RobotState) -> None:
         pass
 
-    def step(self, state: RobotState) -> JointCommand:
-        cmd = JointCommand.damping(state.q, self._kd)
-        np.clip(cmd.q, self._lo, self._hi, out=cmd.q)
-        return cmd
+    def step(self, state: RobotState, out: JointCommand) -> StepInfo:
+        out.set_damping(state.q, self._kd, self._lo, self._hi)
+        return NO_STEP_INFO

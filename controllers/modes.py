@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 from controllers.base import Controller
 from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.records import JointCommand, Mode, RobotState
+from gvhc_runtime.records import JointCommand, Mode, RobotState, StepInfo
 
 # which operator requests are honoured from each mode (DAMP and ESTOP are always allowed)
 _ALLOWED: dict[Mode, set[Mode]] = {
@@ -79,7 +79,8 @@ class ModeMachine:
         self.mode = mode
         self._entered = False
 
-    def step(self, state: RobotState) -> JointCommand:
+    def step(self, state: RobotState, out: JointCommand) -> StepInfo:
+        """Take a pending transition, then let the active controller fill ``out``."""
         if self._pending is not None:
             mode, reason = self._pending
             self._pending = None
@@ -89,7 +90,7 @@ class ModeMachine:
         if not self._entered:
             ctl.reset(state)
             self._entered = True
-        return ctl.step(state)
+        return ctl.step(state, out)
 
     def controller(self, mode: Mode) -> Controller | None:
         return self._ctl.get(mode)

@@ -13,7 +13,7 @@ from gvhc_runtime.errors import ConfigError
 from gvhc_runtime.observations import ObsContext, ObservationBuilder, quat_yaw, yaw_rotate
 from gvhc_runtime.onnx_policy import OnnxPolicy
 from gvhc_runtime.policy_config import PolicyConfig
-from gvhc_runtime.records import JointCommand, RobotState
+from gvhc_runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
 from gvhc_runtime.robot_config import RobotConfig
 
 
@@ -102,6 +102,7 @@ class PolicyController:
         self.last_action: np.ndarray | None = None
         self.last_recurrent: np.ndarray | None = None  # the recurrent state the last call was given
         self.ran = False  # True on ticks where the policy ran
+        self._info = StepInfo()  # returned on policy ticks, refilled each time
         self.motion = policy.motion_table
         self.motion_frame = -1
         self.motion_done = False
@@ -133,13 +134,15 @@ class PolicyController:
         if self._smoother:
             self._smoother.reset(state.q[self._ids])
 
-    def step(self, state: RobotState) -> JointCommand:
-        self.ran = self._k % self.decimation == 0
+    def step(self, state: RobotState, out: JointCommand) -> StepInfo:
+        ran = self._k % self.decimation == 0
+        self.ran = ran
         if self._k <= self._engage_ticks:
             b = min_jerk(self._k / self._engage_ticks)
             self._cmd.q[self._other] = self._q_from + b * (self._q_hold - self._q_from)
         self._k += 1
-        if self.ran:
+        info = NO_STEP_INFO
+        if ran:
             # set again only once the call succeeds: a step that raises must not log the previous one's
             self.last_obs = self.last_action = self.last_recurrent = None
             self._steps += 1
@@ -151,9 +154,9 @@ class PolicyController:
                 self._set_motion_frame(min(time_step, self.motion.n_frames - 1))
                 self._motion_k += 1
             obs = self.obs_builder.build(state, self._ctx)
-            self.last_recurrent = self.policy.recurrent_flat()
+            recurrent = self.policy.recurrent_flat()
             action = self.policy.act(obs, time_step) if self.motion is not None else self.policy.act(obs)
-            self.last_obs, self.last_action = obs, action
+            self.last_obs, self.last_action, self.last_recurrent = obs, action, recurrent
             self._ctx.last_action = action
             a = np.clip(action, -self._clip, self._clip) if self._clip is not None else action
             target = self._default + self._scale * a
@@ -161,9 +164,14 @@ class PolicyController:
                 self._smoother.set_target(target)
             else:
                 self._cmd.q[self._ids] = target
+            info = self._info
+            info.policy_ran, info.obs, info.action, info.recurrent = True, obs, action, recurrent
+            info.event = (("motion", {"text": "reference motion ended; holding its last frame",
+                                      "frame": int(self.motion_frame)}) if self.motion_ended else None)
         if self._smoother:
             self._cmd.q[self._ids] = self._smoother.step()
-        return self._cmd.copy()
+        out.assign(self._cmd)
+        return info
 
     def _set_motion_frame(self, f: int) -> None:
         m, ctx = self.motion, self._ctx

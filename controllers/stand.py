@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from ruckig import InputParameter, OutputParameter, Result, Ruckig
 
-from gvhc_runtime.records import JointCommand, RobotState
+from gvhc_runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
 from gvhc_runtime.robot_config import StandConfig
 
 
@@ -46,7 +46,7 @@ class StandController:
         self._inp.current_acceleration = [0.0] * self._n
         self._done = False
 
-    def step(self, state: RobotState) -> JointCommand:
+    def step(self, state: RobotState, out: JointCommand) -> StepInfo:
         if not self._done:
             res = self._otg.update(self._inp, self._out)
             if res not in (Result.Working, Result.Finished):
@@ -59,4 +59,5 @@ class StandController:
                 self._done = True
                 self._cmd.q[:] = self.q_target
                 self._cmd.dq[:] = 0.0
-        return self._cmd.copy()
+        out.assign(self._cmd)
+        return NO_STEP_INFO

@@ -23,7 +23,12 @@ def _process_start() -> float:
 
 
 def cmd_run(a: argparse.Namespace) -> int:
+    import math
     import resource
+
+    for flag, v in (("--rate", a.rate), ("--duration", a.duration), ("--physics-dt", a.physics_dt)):
+        if not (math.isfinite(v) and v > 0):
+            raise GvhcError(f"{flag} {v}: expected a finite number > 0")
 
     from gvhc_runtime.wiring import RunOptions, WireOptions, build_run, parse_command
 
@@ -51,8 +56,17 @@ def cmd_run(a: argparse.Namespace) -> int:
     )
     if a.log is not None and not a.log.parent.is_dir():
         raise GvhcError(f"--log {a.log}: directory {a.log.parent} does not exist")
+    rt_opts = _realtime_options(a, default_require=a.arm and a.bridge in ("dds", "zenoh"))
+    rt_report = None
+    if not (a.lockstep and a.bridge == "mujoco"):  # every wall-clock run asks for real-time scheduling
+        rt_report = _prepare_realtime(rt_opts, "runtime")
+        opts.realtime, opts.require_realtime = rt_report.to_dict(), rt_opts.require
     run = build_run(opts)
     summary: dict = {}
+    if rt_report is not None:
+        from gvhc_runtime.realtime import enter_tick
+
+        opts.realtime = enter_tick(rt_opts, rt_report).to_dict()
     try:
         run.runtime.run(opts.duration_s)
     except KeyboardInterrupt:  # the loop already sent damping for several ticks on its way out
@@ -63,18 +77,62 @@ def cmd_run(a: argparse.Namespace) -> int:
         summary = run.runtime.summary(startup_s=startup)
         summary["rss_peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         summary["heavy_modules_loaded"] = [m for m in ("torch", "open3d") if m in sys.modules]
+        summary["realtime"] = opts.realtime or {"realtime": False, "line": "lockstep (simulated time)"}
         if run.follower is not None:
             summary["follow"] = run.follower.summary()
         run.close(summary)
     if a.summary_json:
         Path(a.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
-    keys = ("duration_s", "ticks", "overruns", "fell", "min_base_height_m", "mean_forward_speed_mps",
-            "safety_events", "tick_compute_us_p50", "tick_compute_us_p99", "policy_tick_compute_us_p99",
-            "startup_s", "rss_peak_mb")
+    keys = ("duration_s", "ticks", "overruns", "skipped_ticks", "fell", "min_base_height_m",
+            "mean_forward_speed_mps", "safety_events", "tick_compute_us_p50", "tick_compute_us_p99",
+            "policy_tick_compute_us_p99", "lateness_us_p99", "startup_s", "rss_peak_mb", "final_mode")
     print(" ".join(f"{k}={_fmt(summary.get(k))}" for k in keys))
     if "follow" in summary:
         print("follow: " + " ".join(f"{k}={_fmt(v)}" for k, v in summary["follow"].items()))
+    if not summary.get("ok", True):
+        # the exit status tells the truth: the robot was lost, fell or was forced to damping by safety
+        print(f"gvhc: run failed: {summary['exit_reason']}", file=sys.stderr)
+        return 1
     return 0
+
+
+def _realtime_options(a: argparse.Namespace, *, default_require: bool):
+    from gvhc_runtime.realtime import RealtimeOptions
+
+    require = default_require if a.require_realtime is None else a.require_realtime
+    opts = RealtimeOptions(enabled=not a.no_realtime, priority=a.rt_priority, cpu=a.cpu,
+                           lock_memory=not a.no_mlock, require=require and not a.no_realtime)
+    opts.validate()
+    return opts
+
+
+def _prepare_realtime(opts, role: str):
+    """Real-time scheduling before the run is built (so the transport's threads inherit it); one line on
+    stderr for each refusal, with the fix."""
+    from gvhc_runtime.realtime import prepare, problem_line
+
+    rep = prepare(opts, role)
+    line = problem_line(rep)
+    if line is not None:
+        print(f"gvhc: {line}", file=sys.stderr, flush=True)
+    return rep
+
+
+def _realtime_args(p: argparse.ArgumentParser, what: str) -> None:
+    from gvhc_runtime.realtime import DEFAULT_PRIORITY
+
+    g = p.add_argument_group("real-time scheduling (wall-clock runs)")
+    g.add_argument("--rt-priority", type=int, default=DEFAULT_PRIORITY,
+                   help=f"SCHED_FIFO priority of the {what} thread (receive threads +1; default {DEFAULT_PRIORITY}, "
+                        "below a PREEMPT_RT kernel's interrupt threads)")
+    g.add_argument("--cpu", type=int, default=None, help="pin the tick thread to this CPU (default: the last CPU "
+                   "for gvhc run, the one before it for gvhc sim-server; -1: no pinning)")
+    g.add_argument("--no-realtime", action="store_true", help="normal scheduling (not for a robot)")
+    g.add_argument("--no-mlock", action="store_true", help="do not lock the process's memory")
+    g.add_argument("--require-realtime", dest="require_realtime", action="store_true", default=None,
+                   help="refuse to run without SCHED_FIFO and locked memory (default for --arm)")
+    g.add_argument("--allow-normal-priority", dest="require_realtime", action="store_false",
+                   help="run armed even when the OS refuses real-time scheduling")
 
 
 def _fmt(v: object) -> str:
@@ -97,9 +155,15 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
 
     robot = load_robot_config(a.robot)
     remote = ScriptedRemote(parse_remote_script(a.remote))
+    rt_opts = _realtime_options(a, default_require=False)
+    rt_report = _prepare_realtime(rt_opts, "virtual_g1")
     tr = open_transport(a.transport, domain=a.domain, interface=a.interface, zenoh_mode=a.zenoh_mode,
                         listen=tuple(a.listen or ()), connect=tuple(a.connect or ()))
-    print(f"virtual G1 ({robot.name}) serving rt/lowstate over {a.transport}", file=sys.stderr, flush=True)
+    from gvhc_runtime.realtime import enter_tick
+
+    enter_tick(rt_opts, rt_report)
+    print(f"virtual G1 ({robot.name}) serving rt/lowstate over {a.transport} ({rt_report.line()})", file=sys.stderr,
+          flush=True)
     st = serve(robot, tr, duration_s=a.duration, mode_machine=a.mode_machine, cmd_timeout_s=a.cmd_timeout,
                remote=remote, initial_pose=a.initial_pose, status_path=a.status_json,
                sim=SimOptions(scene=a.scene))
@@ -336,6 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "operator (--schedule, --operator remote) still drives the modes")
     r.add_argument("--status", dest="status", action="store_true", default=None, help="live status line")
     r.add_argument("--no-status", dest="status", action="store_false")
+    _realtime_args(r, "tick")
     r.set_defaults(func=cmd_run)
 
     sv = sub.add_parser("sim-server", help="the virtual G1: MuJoCo behind the real wire protocol")
@@ -349,6 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--initial-pose", choices=["default", "zero"], default="default")
     sv.add_argument("--duration", type=float, default=None, help="seconds to serve (default: until SIGTERM)")
     sv.add_argument("--status-json", type=Path, help="write counters here (updated every 50 ms)")
+    _realtime_args(sv, "simulation")
     sv.set_defaults(func=cmd_sim_server)
 
     sy = sub.add_parser("synth", help="render the synthetic benchmark (a G1 walking in a known scene) with ground truth")

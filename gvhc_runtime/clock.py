@@ -24,7 +24,8 @@ class WallClock:
     """Monotonic wall time. Sleeps until ``spin_s`` before the deadline, then busy-waits.
 
     ``time.sleep`` alone wakes 50-150 us late on this kind of machine (and far later under load); the
-    final spin buys sub-10 us wake-ups for the cost of ``spin_s`` of one core per tick.
+    final spin buys sub-10 us wake-ups for the cost of ``spin_s`` of one core per tick. The spin releases
+    the GIL on each turn (``sleep(0)``), so a transport thread delivering a sample is never held up by it.
     """
 
     def __init__(self, spin_s: float = 0.0002) -> None:
@@ -43,3 +44,4 @@ class WallClock:
             now = time.perf_counter()
             if now >= deadline:
                 return now - deadline
+            time.sleep(0)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gc
 import math
+import resource
 import sys
 import time
 from dataclasses import dataclass, field
@@ -17,7 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from gvhc_runtime.bridge import Bridge
-from gvhc_runtime.records import BasePose, JointCommand, Mode, RobotState
+from gvhc_runtime.records import NO_STEP_INFO, BasePose, JointCommand, Mode, RobotState, StepInfo
 
 
 class Verdict(Protocol):
@@ -28,11 +29,25 @@ class Verdict(Protocol):
     def to_dict(self) -> dict: ...
 
 
+class Decision(Protocol):
+    """Safety's answer: what it found, and the mode the machine must take now (None: carry on)."""
+
+    verdicts: tuple[Verdict, ...]
+    force: Mode | None
+    reason: str
+
+    @property
+    def level(self) -> int: ...
+
+
 class Safety(Protocol):
+    """The safety gate. It works in place on the loop's one command buffer and decides which mode to force."""
+
     def check_timing(self, fresh: bool, late: bool) -> Verdict | None: ...
-    def check_state(self, state: RobotState) -> list[Verdict]: ...
-    def filter(self, state: RobotState, cmd: JointCommand, mode: Mode) -> tuple[JointCommand, list[Verdict]]: ...
-    def damping(self, state: RobotState | None) -> JointCommand: ...
+    def check_state(self, state: RobotState, timing: Verdict | None = None) -> Decision: ...
+    def filter(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Decision: ...
+    def fault(self, state: RobotState, cmd: JointCommand, error: BaseException) -> Decision: ...
+    def damp_into(self, state: RobotState | None, out: JointCommand) -> None: ...
     def reset_estop(self) -> None: ...
 
 
@@ -43,22 +58,13 @@ class Machine(Protocol):
     def request(self, mode: Mode, reason: str) -> bool: ...
     def force(self, mode: Mode, reason: str) -> None: ...
     def reset_estop(self, reason: str = ...) -> bool: ...
-    def step(self, state: RobotState) -> JointCommand: ...
+    def step(self, state: RobotState, out: JointCommand) -> StepInfo: ...
 
 
 class Operator(Protocol):
     """Operator input (schedule, remote, keyboard, topic): polled once per tick with the fresh state."""
 
     def poll(self, t: float, machine: Machine, state: RobotState | None = None) -> None: ...
-
-
-class PolicyTap(Protocol):
-    """What the loop logs of a policy: set on ticks where it ran."""
-
-    ran: bool
-    last_obs: np.ndarray | None
-    last_action: np.ndarray | None
-    last_recurrent: np.ndarray | None  # the recurrent state that call was given (None: feed-forward)
 
 
 class TickLog(Protocol):
@@ -68,8 +74,6 @@ class TickLog(Protocol):
     def event(self, t: float, kind: str, data: dict) -> None: ...
 
 
-DAMP_LEVEL = 2
-ESTOP_LEVEL = 3
 GC_EVERY = 500  # ticks between gen-0 collections (and slow bridge monitors): 1 s at 500 Hz
 
 
@@ -83,7 +87,12 @@ class VerdictTracker:
         self.onsets = 0
         self.ticks_by_code: dict[str, int] = {}
 
-    def update(self, t: float, verdicts: list[Verdict]) -> None:
+    @property
+    def active(self) -> bool:
+        """Some reason is still open (an update with no verdicts will close it)."""
+        return bool(self._active)
+
+    def update(self, t: float, verdicts: tuple[Verdict, ...]) -> None:
         seen = set()
         for v in verdicts:
             code = v.code
@@ -105,19 +114,6 @@ class VerdictTracker:
                 self._emit(t, "safety_cleared", {"code": code, "ticks": ticks, "level": first["level"]})
 
 
-class _ExceptionVerdict:
-    """The verdict for a controller exception (the loop cannot import safety's types)."""
-
-    level = DAMP_LEVEL
-    code = "controller_exception"
-
-    def __init__(self, message: str) -> None:
-        self.message = message
-
-    def to_dict(self) -> dict:
-        return {"level": "DAMP", "code": self.code, "message": self.message, "joints": [], "values": {}}
-
-
 @dataclass(slots=True)
 class LoopStats:
     """Per-tick arrays, sized once; the summary is computed from them at the end."""
@@ -136,6 +132,9 @@ class LoopStats:
     wall_s: float = 0.0  # wall-clock seconds the loop ran
     overruns: int = 0
     skipped: int = 0
+    max_skip: int = 0  # the most deadlines one overrun skipped
+    page_faults: int = 0  # minor page faults of the process from tick page_faults_from_tick to the end
+    page_faults_from_tick: int = 0
 
     def __post_init__(self) -> None:
         self.t_sched = np.zeros(self.n)
@@ -148,16 +147,30 @@ class LoopStats:
         self.fwd_speed = np.full(self.n, np.nan)
 
 
+class _Merged:
+    """Two decisions of one tick seen as one, for the tracker (a controller fault beside the state's)."""
+
+    def __init__(self, a: Decision, b: Decision) -> None:
+        self.verdicts = a.verdicts + b.verdicts
+        self.force = b.force
+        self.reason = b.reason
+        self.level = max(a.level, b.level)
+
+
 def _pct_us(a: np.ndarray, q: float) -> float | None:
     return float(np.percentile(a, q) * 1e6) if a.size else None
 
 
 def _tilt(quat_wxyz: np.ndarray) -> float:
-    w, x, y, z = quat_wxyz
+    w, x, y, z = quat_wxyz.tolist()
     return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
 
 
 class Runtime:
+    """The fixed-rate loop over one bridge. It owns the one ``JointCommand`` every tick is written into:
+    the mode machine's controller fills it, the safety gate corrects it in place, the bridge sends it
+    (and keeps no reference to it), the log copies it."""
+
     def __init__(
         self,
         bridge: Bridge,
@@ -166,7 +179,6 @@ class Runtime:
         *,
         tick_dt: float = 0.002,
         operators: list[Operator] | None = None,
-        policy: PolicyTap | None = None,
         log: TickLog | None = None,
         fall_height_m: float = 0.4,
         fall_tilt_rad: float = 1.0,
@@ -179,7 +191,6 @@ class Runtime:
         self.safety = safety
         self.tick_dt = tick_dt
         self.operators = operators or []
-        self.policy = policy
         self.log = log
         self.fall_height_m = fall_height_m
         self.fall_tilt_rad = fall_tilt_rad
@@ -187,45 +198,61 @@ class Runtime:
         # without state for this long the robot is lost: after the damping the loop ends instead of
         # commanding blind until the duration runs out
         self.lost_state_s = lost_state_s
-        self.exit_reason = "duration"
+        self.exit_reason = "duration"  # how the loop ended; the summary's exit_reason also weighs falls and safety
+        self.lost: str | None = None  # why the robot was lost (no state), if it was
+        self.safety_forced: str | None = None  # the first reason safety forced DAMP/ESTOP, with its time
+        self._forced_at_tick: int | None = None
         # slow checks of the bridge (e.g. another rt/lowcmd publisher): fn(t) -> alert dict or None
         self.monitors = list(monitors or [])
         self.alerts: list[dict] = []
         self._last_state: RobotState | None = None
-        self._last_cmd: JointCommand | None = None
+        self._cmd: JointCommand | None = None  # the loop's one command buffer, sized at the first state
+        self.last_info: StepInfo = NO_STEP_INFO  # what the controller said about the last full tick
         self._last_fresh = 0.0
         self.stats = LoopStats(0)
         self._tracker = VerdictTracker(self._event)
 
-    # -- one tick --------------------------------------------------------------------------------------
-    def tick(self, state: RobotState, t_run: float = 0.0, verdicts: list[Verdict] | None = None
-             ) -> tuple[JointCommand, int]:
-        """Decide and send the command for this state; returns it and the worst safety level seen.
+    def _buffer(self, n: int) -> JointCommand:
+        if self._cmd is None or self._cmd.n != n:
+            self._cmd = JointCommand.zero_torque(n)
+        return self._cmd
 
-        t_run: seconds since the run started (what operator schedules count in); verdicts: ones the
-        caller already has for this tick (the watchdog's)."""
+    # -- one tick --------------------------------------------------------------------------------------
+    def tick(self, state: RobotState, t_run: float = 0.0, timing: Verdict | None = None) -> tuple[JointCommand, int]:
+        """Decide and send the command for this state; returns it (the loop's buffer: valid until the next
+        tick) and the worst safety level seen.
+
+        t_run: seconds since the run started (what operator schedules count in); timing: the watchdog's
+        verdict for this tick, when it fired."""
         m = self.machine
-        found = list(verdicts or [])
-        found += self.safety.check_state(state)
-        for v in found:
-            if v.level >= DAMP_LEVEL:
-                m.force(Mode.ESTOP if v.level >= ESTOP_LEVEL else Mode.DAMP, f"safety: {v.code}")
+        cmd = self._buffer(state.n)
+        checked = self.safety.check_state(state, timing)
+        if checked.force is not None:
+            self._force(checked.force, checked.reason, state.t)
         for op in self.operators:
             op.poll(t_run, m, state)
         try:
-            cmd = m.step(state)
+            self.last_info = m.step(state, cmd)
         except Exception as e:  # the stop path must not fail: any controller error becomes damping
-            m.force(Mode.DAMP, f"controller exception: {type(e).__name__}: {e}")
-            found.append(_ExceptionVerdict(f"{type(e).__name__}: {e}"))
-            cmd = self.safety.damping(state)
-        cmd, changed = self.safety.filter(state, cmd, m.mode)
-        for v in changed:
-            if v.level >= DAMP_LEVEL:
-                m.force(Mode.DAMP, f"safety: {v.code}")
-        found += changed
+            self.last_info = NO_STEP_INFO
+            faulted = self.safety.fault(state, cmd, e)
+            self._force(faulted.force, faulted.reason, state.t)  # type: ignore[arg-type]
+            checked = _Merged(checked, faulted)
+        filtered = self.safety.filter(state, cmd, m.mode)
+        if filtered.force is not None:
+            self._force(filtered.force, filtered.reason, state.t)
         self.bridge.write(cmd)
-        self._tracker.update(state.t, found)
-        return cmd, max((int(v.level) for v in found), default=0)
+        if checked.verdicts or filtered.verdicts or self._tracker.active:
+            self._tracker.update(state.t, checked.verdicts + filtered.verdicts)
+            return cmd, max(checked.level, filtered.level)
+        return cmd, 0
+
+    def _force(self, mode: Mode, reason: str, t: float) -> None:
+        # a verdict while already damping forces nothing (a robot sinking after the operator's DAMP tilts)
+        if self.safety_forced is None and self.machine.mode not in (Mode.DAMP, Mode.ESTOP):
+            self.safety_forced = f"{reason} (forced {mode.name} at t={t:.3f} s)"
+            self._forced_at_tick = self.stats.ticks
+        self.machine.force(mode, reason)
 
     def reset_estop(self) -> bool:
         """Operator reset: clears the latch in safety and the mode machine; lands in DAMP."""
@@ -258,6 +285,7 @@ class Runtime:
         gc.disable()
         k = 0  # index of the next deadline; ticks that ran are counted in st.ticks
         last_status = perf()
+        faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         t_start = clock.now()
         self._last_fresh = t_start
         wall0 = perf()
@@ -284,11 +312,15 @@ class Runtime:
                 if st.ticks % GC_EVERY == 0:
                     gc.collect(0)
                     self._run_monitors(state.t)
+                    if st.ticks == GC_EVERY:  # start-up (first plans, first inference) is behind us
+                        faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+                        st.page_faults_from_tick = st.ticks
                 behind = clock.now() - (t_start + k * period)
                 if behind > period:
                     skip = min(int(behind // period), n - k)  # never count deadlines past the end
                     st.overruns += 1
                     st.skipped += skip
+                    st.max_skip = max(st.max_skip, skip)
                     k += skip
                 if self.status and perf() - last_status > 0.5:
                     last_status = perf()
@@ -298,6 +330,7 @@ class Runtime:
             raise
         finally:
             st.wall_s = perf() - wall0
+            st.page_faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
             gc.unfreeze()
             if gc_was_enabled:
                 gc.enable()
@@ -311,22 +344,23 @@ class Runtime:
         """True (and the loop ends) once no state has come for lost_state_s after having had one."""
         if self._last_state is None or deadline - self._last_fresh <= self.lost_state_s:
             return False
-        self.exit_reason = f"no state for {deadline - self._last_fresh:.3f} s"
+        self.lost = self.exit_reason = f"no state for {deadline - self._last_fresh:.3f} s"
         self._event(self._last_state.t, "message", {"text": f"loop ends: {self.exit_reason}"})
         return True
 
     def _decide(self, state: RobotState, t_run: float, stale: Verdict | None, *, fresh: bool
                 ) -> tuple[JointCommand, int]:
         """A fresh state (or the watchdog firing) gets a full tick; a late sample within the watchdog's
-        timeout repeats the last command rather than acting on old data."""
+        timeout repeats the last command (still in the loop's buffer) rather than acting on old data."""
         if self.stats.first_tick_wall is None:
             self.stats.first_tick_wall = time.time()
         if fresh or stale is not None:
             self._last_state = state
-            cmd, level = self.tick(state, t_run, [stale] if stale is not None else None)
-            self._last_cmd = cmd
-            return cmd, level
-        cmd = self._last_cmd if self._last_cmd is not None else self.safety.damping(state)
+            return self.tick(state, t_run, stale)
+        cmd = self._buffer(state.n)
+        if self.stats.ticks == 0:  # nothing decided yet: the only safe repeat is damping
+            self.safety.damp_into(state, cmd)
+        self.last_info = NO_STEP_INFO
         self.bridge.write(cmd)
         return cmd, 0
 
@@ -334,19 +368,19 @@ class Runtime:
                 compute: float) -> None:
         """Log the tick (off the hot path: the log only copies into its ring) and keep the summary arrays."""
         st = self.stats
-        ran = self.policy is not None and self.machine.mode == Mode.RUN and self.policy.ran
-        # a policy call that raised left no observation: the tick is logged without a policy row
-        ran = ran and self.policy.last_obs is not None and self.policy.last_action is not None  # type: ignore[union-attr]
+        info = self.last_info
+        ran = info.policy_ran and info.obs is not None and info.action is not None
         gt = self.bridge.ground_truth()
         if self.log is not None:
-            self.log.append(state, cmd, int(self.machine.mode), lateness_s=late, compute_s=compute,
-                            overrun=late > self.tick_dt, safety_level=level,
-                            obs=self.policy.last_obs if ran else None,
-                            action=self.policy.last_action if ran else None, base=gt,
-                            recurrent=self.policy.last_recurrent if ran else None)
-        if ran and getattr(self.policy, "motion_ended", False):  # a motion-tracking policy's reference ran out
-            self._event(state.t, "motion", {"text": "reference motion ended; holding its last frame",
-                                            "frame": int(self.policy.motion_frame)})  # type: ignore[attr-defined]
+            if ran:
+                self.log.append(state, cmd, int(self.machine.mode), lateness_s=late, compute_s=compute,
+                                overrun=late > self.tick_dt, safety_level=level, obs=info.obs, action=info.action,
+                                base=gt, recurrent=info.recurrent)
+            else:
+                self.log.append(state, cmd, int(self.machine.mode), lateness_s=late, compute_s=compute,
+                                overrun=late > self.tick_dt, safety_level=level, base=gt)
+        if info.event is not None:
+            self._event(state.t, *info.event)
         if self.machine.transitions:
             self._drain_transitions()
         i = st.ticks
@@ -378,12 +412,18 @@ class Runtime:
                         {"level": "DAMP", "code": "stop", "message": reason, "joints": [], "values": {}})
             clock = self.bridge.clock
             t = clock.now()
+            cmd = None
             for i in range(ticks):
                 try:
                     state = self.bridge.read() or self._last_state
                 except Exception:
                     state = self._last_state
-                self.bridge.write(self.safety.damping(state))
+                if state is not None:
+                    self._last_state = state
+                    cmd = self._buffer(state.n)
+                    self.safety.damp_into(state, cmd)
+                if cmd is not None:
+                    self.bridge.write(cmd)
                 clock.wait_until(t + (i + 1) * self.tick_dt)
         except Exception as e:  # the bridge itself is gone: nothing more can be sent
             sys.stderr.write(f"gvhc: stop path could not send damping: {type(e).__name__}: {e}\n")
@@ -406,16 +446,24 @@ class Runtime:
         pol = st.policy_tick[:n]
         z = st.base_z[:n]
         has_gt = bool(np.isfinite(z).any())
-        fell = bool(np.nanmax(st.tilt[:n]) > self.fall_tilt_rad) if n else False
+        # a fall counts while the robot was driven (STAND, RUN) or after safety forced damping; a robot that
+        # sinks in the DAMP the operator asked for has not fallen
+        judged = (st.mode[:n] == int(Mode.STAND)) | run
+        if self._forced_at_tick is not None:
+            judged[self._forced_at_tick:] = True
+        fell = bool(np.any(st.tilt[:n][judged] > self.fall_tilt_rad))
         if has_gt:
-            fell = fell or bool(np.nanmin(z) < self.fall_height_m)
+            fell = fell or bool(np.any(z[judged] < self.fall_height_m))
         speed = st.fwd_speed[:n][run]
+        exit_reason, ok = self.outcome(fell)
         return {
             "duration_s": (n + st.skipped) * self.tick_dt,
             "ticks": int(n),
             "tick_dt_s": self.tick_dt,
             "overruns": int(st.overruns),
             "skipped_ticks": int(st.skipped),
+            "max_skipped_in_one_overrun": int(st.max_skip),
+            "page_faults_in_loop": int(st.page_faults),
             "fell": fell,
             "min_base_height_m": float(np.nanmin(z)) if has_gt else None,
             "mean_forward_speed_mps": float(np.mean(speed)) if has_gt and speed.size else None,
@@ -423,7 +471,9 @@ class Runtime:
             "run_time_s": float(np.sum(np.diff(np.append(st.t_sched[:n], st.t_sched[n - 1] + self.tick_dt))[run]))
             if n else 0.0,
             "final_mode": Mode(int(st.mode[n - 1])).name if n else None,
-            "exit_reason": self.exit_reason,
+            "exit_reason": exit_reason,
+            "ok": ok,
+            "safety_forced": self.safety_forced,
             "alerts": len(self.alerts),
             "safety_events": int(self._tracker.onsets),
             "safety_ticks_by_code": dict(self._tracker.ticks_by_code),
@@ -440,3 +490,14 @@ class Runtime:
             "wall_s": st.wall_s,
             "real_time_factor": (n + st.skipped) * self.tick_dt / st.wall_s if st.wall_s > 0 else None,
         }
+
+    def outcome(self, fell: bool) -> tuple[str, bool]:
+        """(exit_reason, ok): the robot was lost, fell, or was forced to damping by safety (not ok), or
+        the run ended as asked: its duration, or the operator stopped it (ok)."""
+        if self.lost is not None:
+            return f"lost the robot: {self.lost}", False
+        if fell:
+            return "fell" + (f" after {self.safety_forced}" if self.safety_forced else ""), False
+        if self.safety_forced is not None:
+            return self.safety_forced, False
+        return self.exit_reason, True

@@ -30,15 +30,23 @@ class PreflightReport:
 
 
 def preflight(bridge, robot: RobotConfig, *, rate_hz: float = 500.0, window_s: float = 0.5,
-              need_remote: bool = False, discovery_s: float = 3.0) -> PreflightReport:
+              need_remote: bool = False, discovery_s: float = 3.0, realtime: dict | None = None,
+              require_realtime: bool = False) -> PreflightReport:
     """bridge: a G1Bridge (read(), mode_machine, bad_crc, foreign_publishers_seen()).
 
     Waits up to discovery_s for a first state (DDS discovery takes a few hundred ms), then listens for
-    window_s and judges what it heard."""
+    window_s and judges what it heard. realtime: the scheduling this process obtained
+    (``RealtimeReport.to_dict()``), recorded as a check that fails only when it was required."""
     from bridges.remote import is_zero
     from safety.state_rules import FallDetector, StateSanity
 
     rep = PreflightReport()
+    if realtime is not None:
+        obtained = bool(realtime.get("realtime"))
+        detail = realtime.get("line", "")
+        if not obtained:
+            detail += "; " + "; ".join(realtime.get("problems", [])) if realtime.get("problems") else " (not asked)"
+        rep.checks.append(("scheduling", obtained or not require_realtime, detail))
     t0 = time.perf_counter()
     while bridge.read() is None and time.perf_counter() - t0 < discovery_s:
         time.sleep(0.001)

@@ -53,6 +53,17 @@ class RobotState:
     motor_temp: np.ndarray | None = None
     motor_fault: np.ndarray | None = None
     base_height_m: float | None = None  # only from a bridge with a height estimate (the G1 has none)
+    # (2, n) with rows q, dq when q and dq are views of it (a bridge that packs them), so the safety checks
+    # handle both in one numpy call; None otherwise
+    qdq: np.ndarray | None = None
+
+    @classmethod
+    def packed_zeros(cls, n: int) -> RobotState:
+        """A zero state whose q and dq are the rows of one (2, n) array ``qdq``."""
+        st = cls.zeros(n)
+        qdq = np.zeros((2, n))
+        st.q, st.dq, st.qdq = qdq[0], qdq[1], qdq
+        return st
 
     @classmethod
     def zeros(cls, n: int) -> RobotState:
@@ -70,6 +81,13 @@ class RobotState:
     @property
     def n(self) -> int:
         return int(self.q.shape[0])
+
+    def copy(self) -> RobotState:
+        """A state that owns its arrays (a bridge may refill the one it returned at the next read)."""
+        c = lambda a: None if a is None else a.copy()  # noqa: E731
+        return RobotState(self.t, self.tick, self.q.copy(), self.dq.copy(), self.tau_est.copy(),
+                          self.quat_wxyz.copy(), self.gyro.copy(), self.acc.copy(), self.remote,
+                          c(self.motor_temp), c(self.motor_fault), self.base_height_m)
 
 
 @dataclass(slots=True)
@@ -107,6 +125,24 @@ class JointCommand:
         data[4] = kd
         return cls.from_packed(data)
 
+    def assign(self, other: JointCommand) -> None:
+        """Overwrite this command's values with other's (in place: whoever holds this object sees them)."""
+        if self.packed is not None and other.packed is not None:
+            np.copyto(self.packed, other.packed)
+            return
+        for dst, src in zip((self.q, self.dq, self.tau, self.kp, self.kd), (other.q, other.dq, other.tau, other.kp,
+                                                                           other.kd)):
+            np.copyto(dst, src)
+
+    def set_damping(self, q_now: np.ndarray, kd: np.ndarray, q_lo: np.ndarray, q_hi: np.ndarray) -> None:
+        """In place: DAMP (kp 0, tau 0, dq 0, kd), q the measured pose clipped into [q_lo, q_hi] with NaN
+        made 0 (q is irrelevant at kp 0, but must be finite: 0 * NaN is NaN in a motor driver too)."""
+        self.dq.fill(0.0)
+        self.tau.fill(0.0)
+        self.kp.fill(0.0)
+        np.copyto(self.kd, kd)
+        np.clip(np.nan_to_num(q_now, nan=0.0, posinf=0.0, neginf=0.0), q_lo, q_hi, out=self.q)
+
     def copy(self) -> JointCommand:
         if self.packed is not None:
             return JointCommand.from_packed(self.packed.copy())
@@ -126,6 +162,25 @@ class JointCommand:
     @property
     def n(self) -> int:
         return int(self.q.shape[0])
+
+
+@dataclass(slots=True)
+class StepInfo:
+    """What a controller tells the loop about the tick it just filled (the loop logs it).
+
+    policy_ran: a policy was evaluated this tick; then obs (n_obs,), action (n_action,) are its input and
+    raw output and recurrent (n_recurrent,) the recurrent state it was given (None: feed-forward). The
+    arrays belong to the controller and stay valid until its next step. event: one log event
+    (kind, data) to record this tick, e.g. a reference motion that ran out."""
+
+    policy_ran: bool = False
+    obs: np.ndarray | None = None
+    action: np.ndarray | None = None
+    recurrent: np.ndarray | None = None
+    event: tuple[str, dict] | None = None
+
+
+NO_STEP_INFO = StepInfo()  # a tick without a policy; never mutated
 
 
 @dataclass(slots=True)

@@ -44,6 +44,10 @@ class RunOptions:
     osqp_filter: bool = False  # the optional OSQP command filter (see safety/osqp_filter.py)
     live: str | None = None  # "[HOST:]PORT": stream the ticks to a Foxglove live view (replay/live_feed.py)
     follow: Path | None = None  # a reference.npz: steer the velocity policy along its root path
+    # the scheduling this process obtained (gvhc_runtime/realtime.py, RealtimeReport.to_dict()): goes into
+    # the log's metadata and the pre-flight; require_realtime makes the pre-flight refuse without it
+    realtime: dict | None = None
+    require_realtime: bool = False
 
 
 @dataclass(slots=True)
@@ -96,6 +100,7 @@ class Run:
     log: object | None
     closers: list = field(default_factory=list)  # other things the run opened (an operator's session)
     follower: object | None = None  # the path follower of --follow (its summary() goes into the run's)
+    policy_controller: object | None = None  # RUN's PolicyController, when a policy was given
 
     def close(self, summary: dict | None = None) -> None:
         try:
@@ -253,7 +258,10 @@ def build_run(opts: RunOptions) -> Run:
             n_obs = policy_ctl.obs_builder.dim if policy_ctl else 0
             n_act = policy.cfg.n_action if policy else 0
             meta = {"robot_config": json.dumps(robot.model_dump(mode="json")),
-                    "run_options": json.dumps(asdict(opts), default=str)}
+                    "run_options": json.dumps(asdict(opts), default=str),
+                    "realtime": json.dumps(opts.realtime or {"realtime": False, "line": "lockstep (simulated time)"
+                                                             if opts.lockstep and opts.bridge == "mujoco" else
+                                                             "not recorded"})}
             if policy is not None:
                 meta["policy_config"] = policy.cfg.to_json()
                 meta["policy_obs_layout"] = json.dumps(policy_ctl.obs_builder.layout)
@@ -283,13 +291,14 @@ def build_run(opts: RunOptions) -> Run:
                 require_preflight(bridge, robot, need_remote=opts.operator == "remote",
                                   window_s=(opts.wire or WireOptions()).preflight_s,
                                   rate_hz=(opts.wire or WireOptions()).preflight_rate_hz,
+                                  realtime=opts.realtime, require_realtime=opts.require_realtime,
                                   print_fn=lambda m: print(m, file=sys.stderr))
         runtime = Runtime(bridge, machine, SafetyLayer(robot, rules), tick_dt=opts.tick_dt, operators=operators,
-                          policy=policy_ctl, log=log, fall_tilt_rad=robot.safety.max_tilt_rad, status=opts.status,
+                          log=log, fall_tilt_rad=robot.safety.max_tilt_rad, status=opts.status,
                           monitors=monitors)
     except BaseException:
         for close in closers:
             close()
         bridge.close()
         raise
-    return Run(robot, runtime, bridge, policy.cfg if policy else None, log, closers, follower)
+    return Run(robot, runtime, bridge, policy.cfg if policy else None, log, closers, follower, policy_ctl)

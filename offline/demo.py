@@ -57,7 +57,6 @@ class DemoOptions:
     run_factor: float = 1.3
     after_s: float = 1.5  # logged after Select (DAMP)
     domain: int | None = None  # DDS domain (default: one per process)
-    attempts: int = 3  # deployments tried when the host is too busy for the pre-flight or the remote
     live: str | None = None  # "[HOST:]PORT": also stream the deployment to Foxglove (gvhc run --live)
 
 
@@ -253,17 +252,18 @@ def _status(path: Path) -> dict | None:
         return None
 
 
-def deploy_once(d: Demo, scene: Path, reference: Path, pl: Plan, domain: int, attempt: int) -> tuple[bool, str]:
-    """One try: (True, "") when the runtime ran the whole remote sequence; (False, why) when the host was
-    too busy for it (the caller may try again). Anything else is an error."""
+def deploy_once(d: Demo, scene: Path, reference: Path, pl: Plan, domain: int) -> None:
+    """The dry run: the virtual G1 and the runtime, each in its own process under real-time scheduling,
+    the robot's own watchdog and command timeout. Raises DemoError with what happened when the runtime
+    did not run the whole remote sequence (a host stall is reported with both processes' figures, never
+    retried)."""
     out = d.out
     vg_status = out / "virtual_g1.json"
     for stale in (vg_status, out / "run.mcap", out / "run_summary.json"):
         stale.unlink(missing_ok=True)
     vg_log = out / "logs" / "virtual_g1.log"
     server = _popen(["sim-server", "--domain", str(domain), "--scene", scene, "--remote", pl.remote,
-                     "--cmd-timeout", "0.3", "--status-json", vg_status, "--duration", f"{pl.end + 60:g}"],
-                    vg_log.open("wb"))
+                     "--status-json", vg_status, "--duration", f"{pl.end + 60:g}"], vg_log.open("wb"))
     runtime: Child | None = None
     try:
         t0 = time.time()
@@ -274,12 +274,11 @@ def deploy_once(d: Demo, scene: Path, reference: Path, pl: Plan, domain: int, at
         time.sleep(1.0)  # its first second (imports settling, discovery) is its least regular
         t_launch = (_status(vg_status) or {}).get("t", 0.0)
         d.say(f"    virtual G1 up (domain {domain}, remote {pl.remote}); the runtime starts at its t = "
-              f"{t_launch:.1f} s" + (f"  [attempt {attempt}]" if attempt > 1 else ""))
-        # the shared 2-core hosts stall processes for 10-100 ms: a relaxed watchdog (300 ms) and command
-        # timeout, as the wire tests use, keep a stall from ending the dry run
-        args = ["run", "--bridge", "dds", "--domain", str(domain), "--arm", "--preflight-rate-hz", "250", "--operator", "remote",
-                "--sim-ground-truth", "--watchdog-ticks", "150", "--policy", POLICY, "--follow", reference,
-                # + slack: under host stalls the virtual G1's remote runs late against the runtime's clock
+              f"{t_launch:.1f} s")
+        args = ["run", "--bridge", "dds", "--domain", str(domain), "--arm", "--operator", "remote",
+                "--sim-ground-truth", "--policy", POLICY, "--follow", reference,
+                # the runtime's clock starts after its start-up and pre-flight, so it outlives the remote's
+                # Select; the 3 s after it log the damping
                 "--duration", f"{pl.end - t_launch + 3.0:.1f}", "--log", out / "run.mcap",
                 "--summary-json", out / "run_summary.json", "--status" if sys.stdout.isatty() else "--no-status",
                 *(["--live", d.opts.live] if d.opts.live else [])]
@@ -290,25 +289,24 @@ def deploy_once(d: Demo, scene: Path, reference: Path, pl: Plan, domain: int, at
                 break
             if st.get("t", 0.0) > pl.start - 0.3:
                 runtime.stop(signal.SIGINT)
-                return False, f"the runtime was not armed by the remote's Start at {pl.start:g} s (host busy)"
+                raise DemoError(f"demo: the runtime was not armed by the remote's Start at {pl.start:g} s "
+                                f"(start-up too slow); see {runtime.log}:\n{_tail(runtime.text)}")
             time.sleep(0.05)
         rc = runtime.wait(timeout=pl.end + 120)
-        if rc != 0:
-            if "pre-flight refused" in runtime.text and "state rate" in runtime.text:
-                return False, "pre-flight: the virtual G1's state rate was too low (host busy)"
-            raise DemoError(f"demo: the runtime failed (exit {rc}); see {runtime.log}:\n{_tail(runtime.text)}")
         summary = _status(out / "run_summary.json") or {}
-        exit_reason = summary.get("exit_reason", "")
-        if exit_reason.startswith("no state"):
-            return False, f"the runtime stopped early: {exit_reason} (host stall)"
+        vg = _status(vg_status) or {}
+        timing = (f"runtime: {summary.get('overruns')} overruns, {summary.get('skipped_ticks')} ticks skipped, "
+                  f"lateness max {_g(summary.get('lateness_us_max'))} us; virtual G1: {vg.get('stalls')} stalls, "
+                  f"{_g(vg.get('stalled_s'))} s stalled")
+        if rc != 0:
+            raise DemoError(f"demo: the runtime failed (exit {rc}: {summary.get('exit_reason', 'see its log')}; "
+                            f"{timing}); see {runtime.log}:\n{_tail(runtime.text)}")
         from gvhc_runtime.log_reader import read_log
 
         modes = [(e["data"]["from"], e["data"]["to"]) for e in read_log(out / "run.mcap").events if e["kind"] == "mode"]
-        if ("RUN", "DAMP") not in modes and summary.get("skipped_ticks", 0) > 0:
-            # stalls put the two processes' clocks seconds apart: the runtime's time ran out before Select
-            return False, (f"the remote's Select did not reach the runtime in its time ({summary['skipped_ticks']} "
-                           f"ticks skipped by host stalls)")
-        return True, ""
+        if ("RUN", "DAMP") not in modes:
+            raise DemoError(f"demo: the remote's Select did not reach the runtime in its time ({timing}); "
+                            f"modes {modes}")
     finally:
         if runtime is not None and runtime.poll() is None:
             runtime.stop(signal.SIGINT)
@@ -327,24 +325,13 @@ def deploy(d: Demo) -> dict:
     path = load_root_path(reference)
     d.say(f"    scene {scene}; recovered root path {path.length:.2f} m in {path.duration_s:.1f} s")
     domain = o.domain if o.domain is not None else 100 + os.getpid() % 100
-    start, why = o.start_at_s, ""
-    retries = []
-    for attempt in range(1, o.attempts + 1):
-        pl = plan(o, path.duration_s, start)
-        ok, why = deploy_once(d, scene, reference, pl, domain, attempt)
-        if ok:
-            break
-        retries.append(why)
-        d.say(f"    {why}: trying again" if attempt < o.attempts else f"    {why}")
-        start += 4.0
-    else:
-        raise DemoError(f"demo: the deployment did not run in {o.attempts} attempts: {'; '.join(retries)}")
+    pl = plan(o, path.duration_s, o.start_at_s)
+    deploy_once(d, scene, reference, pl, domain)
     result = deployment_result(d, pl, scene)
-    result["retries"] = retries
     d.say(f"    while driven (STAND, RUN): fell {result['fell']}, lowest pelvis {_g(result['min_base_height_m'])} m, "
-          f"largest tilt {_g(result['max_tilt_rad'])} rad (the runtime's own fell/min_base_height above also "
-          f"count the DAMP after Select, where the G1 sinks as the real one does)")
-    d.done(s, f"{len(retries)} retr{'y' if len(retries) == 1 else 'ies'}: " + "; ".join(retries) if retries else "")
+          f"largest tilt {_g(result['max_tilt_rad'])} rad (the runtime's own min_base_height above also "
+          f"counts the DAMP after Select, where the G1 sinks as the real one does)")
+    d.done(s, "")
     return result
 
 

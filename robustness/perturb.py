@@ -124,7 +124,7 @@ class PerturbedBridge:
         return self.inner.clock
 
     def _noisy(self, s: RobotState) -> RobotState:
-        """Noise and bias added in place: the simulator hands out fresh arrays with every read."""
+        """Noise and bias added in place: the simulator refills the state's arrays at every read."""
         n = self.noise
         nq = s.q.shape[0]
         z = self._rng.standard_normal(2 * nq + 6)  # one draw per read: q, dq, gyro, orientation
@@ -162,7 +162,7 @@ class PerturbedBridge:
             s = self._noisy(s)
         if not self._obs_delay:
             return s
-        self._obs.append(s)
+        self._obs.append(s.copy())  # the inner bridge refills the state it returned at its next read
         if len(self._obs) > self._obs_delay + 1:
             self._obs.popleft()
         return self._obs[0]  # until the pipe is full, the first state (the robot is at rest then)

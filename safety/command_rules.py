@@ -6,6 +6,8 @@ torque clamp, then the joint-limit clamp last, so a target always ends inside th
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from gvhc_runtime.records import JointCommand, RobotState
@@ -30,6 +32,13 @@ class TargetRateLimit:
         self._step = cfg.safety.max_target_step_rad
         self._prev_q = np.zeros(cfg.n)
         self._prev_driven = np.zeros(cfg.n, dtype=bool)
+        self.all_driven = False  # every joint was driven (kp > 0) in the last sent command
+
+    def reference(self, state: RobotState, out: np.ndarray) -> np.ndarray:
+        """(n,) where each target steps from: the last sent target where it was driven, else the measured q."""
+        np.copyto(out, state.q)
+        np.copyto(out, self._prev_q, where=self._prev_driven)
+        return out
 
     def apply(self, state: RobotState, cmd: JointCommand) -> Verdict | None:
         ref = np.where(self._prev_driven, self._prev_q, state.q)
@@ -46,7 +55,16 @@ class TargetRateLimit:
     def sent(self, cmd: JointCommand) -> None:
         """Remember what finally went out (after every other rule)."""
         self._prev_q[:] = cmd.q
-        np.greater(cmd.kp, 0.0, out=self._prev_driven)
+        self.all_driven = bool(cmd.kp.min() > 0.0)
+        if self.all_driven:
+            self._prev_driven.fill(True)
+        else:
+            np.greater(cmd.kp, 0.0, out=self._prev_driven)
+
+    @property
+    def prev_q(self) -> np.ndarray:
+        """(n,) the last sent target [rad] (read-only for callers)."""
+        return self._prev_q
 
 
 class VelocityClamp:
@@ -117,3 +135,78 @@ class JointLimitClamp:
         np.clip(q, self._lo, self._hi, out=q)
         return Verdict(Level.CLAMPED, "joint_limit", f"target outside the soft joint limits by up to {worst:.3f} rad",
                        joint_names(self.cfg, over > 0.0), {"max_excess_rad": worst})
+
+
+class QuickCommandCheck:
+    """Does the command need any of the rules above? One pass for the common tick (nothing to clamp).
+
+    All four rules are of the form |x - c| <= b, so they are checked as one (4, n) comparison over
+    preallocated scratch, ~17 numpy calls instead of ~45. Rows: target step from the rate limit's
+    reference (driven joints only), velocity feed-forward, motor torque at the current state, target
+    against the soft joint limits. NaN or inf anywhere in the command makes some row NaN, which compares
+    False. Conservative: False means "run the rules" (they may still find nothing); True means each of
+    them would have returned None."""
+
+    def __init__(self, cfg: RobotConfig, rate: TargetRateLimit) -> None:
+        n = cfg.n
+        m = cfg.safety.soft_limit_margin_rad
+        lo, hi = cfg.q_lower + m, cfg.q_upper - m
+        self._rate = rate
+        self._mid = 0.5 * (lo + hi)
+        shrink = 1.0 - 1e-12  # rounding of the centred form must never pass what the rules would clamp
+        self._bound = np.stack([np.full(n, cfg.safety.max_target_step_rad), cfg.velocity_limit,
+                                cfg.effort_limit, 0.5 * (hi - lo)]) * shrink
+        self._x = np.empty((4, n))
+        self._tmp = np.empty(n)
+        self._ref = np.empty(n)
+        self._driven = np.empty(n)
+        self._d = np.empty((2, n))
+        self._compared = False
+        self._ok = np.empty((4, n), dtype=bool)
+
+    def ok(self, state: RobotState, cmd: JointCommand) -> bool:
+        # non-finite values or negative gains: the layer's own checks decide (and inf never reaches the
+        # arithmetic below, where inf * 0 would warn)
+        self._compared = False
+        if cmd.packed is not None:
+            if not math.isfinite(float(cmd.packed.sum())) or cmd.packed[3:5].min() < 0.0:
+                return False
+        elif not cmd.is_finite() or cmd.kp.min() < 0.0 or cmd.kd.min() < 0.0:
+            return False
+        self._compared = True
+        kp_min = float(cmd.kp.min())
+        x, tmp = self._x, self._tmp
+        if self._rate.all_driven:
+            np.subtract(cmd.q, self._rate.prev_q, out=x[0])
+        else:
+            np.subtract(cmd.q, self._rate.reference(state, self._ref), out=x[0])
+        if kp_min <= 0.0:  # undriven joints have no step limit (x 0; NaN stays NaN)
+            np.greater(cmd.kp, 0.0, out=self._driven)
+            np.multiply(x[0], self._driven, out=x[0])
+        np.copyto(x[1], cmd.dq)
+        if cmd.packed is not None and state.qdq is not None:  # both packed: (q - q_meas, dq - dq_meas) at once
+            d = self._d
+            np.subtract(cmd.packed[0:2], state.qdq, out=d)
+            np.multiply(d, cmd.packed[3:5], out=d)
+            np.add(d[0], d[1], out=x[2])
+        else:
+            np.subtract(cmd.q, state.q, out=x[2])
+            np.multiply(x[2], cmd.kp, out=x[2])
+            np.subtract(cmd.dq, state.dq, out=tmp)
+            np.multiply(tmp, cmd.kd, out=tmp)
+            np.add(x[2], tmp, out=x[2])
+        np.add(x[2], cmd.tau, out=x[2])
+        np.subtract(cmd.q, self._mid, out=x[3])
+        np.abs(x, out=x)
+        np.less_equal(x, self._bound, out=self._ok)
+        return bool(self._ok.all())
+
+    def rules_needed(self) -> tuple[bool, bool, bool, bool]:
+        """After ``ok`` said False: which of (rate, velocity, torque, joint limit) can change the command.
+        A rule whose row passed returns None, unless an earlier rule changed what it reads: the rate limit
+        moves q (torque, joint limit), the velocity clamp moves dq (torque), the torque clamp moves q
+        (joint limit)."""
+        if not self._compared:  # ok() stopped before comparing: every rule runs
+            return True, True, True, True
+        rate, vel, torque, limit = self._ok.all(axis=1).tolist()
+        return not rate, not vel, not (rate and vel and torque), not (rate and torque and limit)

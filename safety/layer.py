@@ -4,6 +4,10 @@ check_state: state sanity and fall detection (and a latched e-stop) -> a DAMP/ES
 loop force that mode. filter: a non-finite command becomes damping; then the command rules clamp the
 target (rate, velocity, torque, joint limits), and optional model-based rules (self-collision, balance)
 may replace it by damping. Nothing is changed silently: every change is a Verdict with its numbers.
+
+Both answer with a ``Decision`` (what was found, which mode the machine must take now) and work in place
+on the loop's one command buffer. The common tick (nothing to report) takes a fast path each
+(``QuickStateCheck``, ``QuickCommandCheck``); only when it says "maybe" do the named rules run.
 """
 
 from __future__ import annotations
@@ -14,9 +18,9 @@ import numpy as np
 
 from gvhc_runtime.records import JointCommand, Mode, RobotState
 from gvhc_runtime.robot_config import RobotConfig
-from safety.command_rules import JointLimitClamp, TargetRateLimit, TorqueClamp, VelocityClamp
-from safety.state_rules import FallDetector, StateSanity, Watchdog
-from safety.verdict import Level, Verdict
+from safety.command_rules import JointLimitClamp, QuickCommandCheck, TargetRateLimit, TorqueClamp, VelocityClamp
+from safety.state_rules import FallDetector, QuickStateCheck, StateSanity, Watchdog
+from safety.verdict import CLEAR, Decision, Level, Verdict, decide
 
 
 class CommandRule(Protocol):
@@ -37,10 +41,12 @@ class SafetyLayer:
         self._soft_hi = cfg.q_upper - cfg.safety.soft_limit_margin_rad
         self.sanity = StateSanity(cfg)
         self.fall = FallDetector(cfg)
+        self._quick_state = QuickStateCheck(cfg)
         self.watchdog = Watchdog(cfg.safety.watchdog_ticks, cfg.safety.overrun_streak)
         self._rate = TargetRateLimit(cfg)
         self._torque = TorqueClamp(cfg)
         self._rules: list[CommandRule] = [self._rate, VelocityClamp(cfg), self._torque, JointLimitClamp(cfg)]
+        self._quick_cmd = QuickCommandCheck(cfg, self._rate)
         self.model_rules = list(model_rules or [])
         self._estop: str | None = None
 
@@ -56,49 +62,68 @@ class SafetyLayer:
     def estopped(self) -> bool:
         return self._estop is not None
 
-    # -- the two questions ----------------------------------------------------------------------------
-    def damping(self, state: RobotState | None) -> JointCommand:
-        """kp 0, kd per motor; q (irrelevant at kp 0) is the measured pose, made finite and inside the soft
-        limits, so a damping command never trips the joint-limit clamp."""
+    # -- damping --------------------------------------------------------------------------------------
+    def damp_into(self, state: RobotState | None, out: JointCommand) -> None:
+        """In place: kp 0, kd per motor; q (irrelevant at kp 0) is the measured pose, made finite and
+        inside the soft limits, so a damping command never trips the joint-limit clamp."""
         q = state.q if state is not None else np.zeros(self.cfg.n)
-        cmd = JointCommand.damping(q, self._kd)
-        np.clip(cmd.q, self._soft_lo, self._soft_hi, out=cmd.q)
-        return cmd
+        out.set_damping(q, self._kd, self._soft_lo, self._soft_hi)
 
+    def damping(self, state: RobotState | None) -> JointCommand:
+        """A new damping command (the stop path; the tick uses damp_into)."""
+        out = JointCommand.zero_torque(self.cfg.n)
+        self.damp_into(state, out)
+        return out
+
+    # -- the two questions ----------------------------------------------------------------------------
     def check_timing(self, fresh: bool, late: bool) -> Verdict | None:
         """The watchdog: call once per tick with whether a fresh state arrived and the tick was late."""
         return self.watchdog.update(fresh, late)
 
-    def check_state(self, state: RobotState) -> list[Verdict]:
-        out = []
+    def check_state(self, state: RobotState, timing: Verdict | None = None) -> Decision:
+        """The state's verdicts (with the watchdog's, ``timing``, when it fired) and the mode to force."""
+        if timing is None and self._estop is None and self._quick_state.ok(state):
+            return CLEAR
+        out = [] if timing is None else [timing]
         if self._estop is not None:
             out.append(Verdict(Level.ESTOP, "estop", f"e-stop latched: {self._estop}"))
         for v in (self.sanity.check(state), self.fall.check(state)):
             if v is not None:
                 out.append(v)
-        return out
+        return decide(tuple(out))
 
-    def filter(self, state: RobotState, cmd: JointCommand, mode: Mode = Mode.RUN) -> tuple[JointCommand, list[Verdict]]:
-        """The command that may be sent (a new object), and what was changed."""
-        bad = None
-        if not cmd.is_finite():
-            bad = Verdict(Level.DAMP, "nan_command", "controller produced NaN or inf")
-        elif cmd.kp.min() < 0.0 or cmd.kd.min() < 0.0:
-            bad = Verdict(Level.DAMP, "negative_gain", "controller produced a negative kp or kd")
-        if bad is not None:
-            out = self.damping(state)
-            extra = self._torque.apply(state, out)
-            self._rate.sent(out)
-            return out, [bad] + ([extra] if extra is not None else [])
-        cmd = cmd.copy()
-        verdicts = [v for v in (r.apply(state, cmd) for r in self._rules) if v is not None]
+    def fault(self, state: RobotState, cmd: JointCommand, error: BaseException) -> Decision:
+        """A controller raised: ``cmd`` becomes damping (in place) and the machine must damp."""
+        self.damp_into(state, cmd)
+        msg = f"{type(error).__name__}: {error}"
+        v = Verdict(Level.DAMP, "controller_exception", msg)
+        return Decision((v,), Mode.DAMP, f"controller exception: {msg}")
+
+    def filter(self, state: RobotState, cmd: JointCommand, mode: Mode = Mode.RUN) -> Decision:
+        """Make ``cmd`` (in place) a command that may be sent; say what was changed and what to force."""
+        if self._quick_cmd.ok(state, cmd):
+            verdicts: list[Verdict] = []
+        else:
+            bad = None
+            if not cmd.is_finite():
+                bad = Verdict(Level.DAMP, "nan_command", "controller produced NaN or inf")
+            elif cmd.kp.min() < 0.0 or cmd.kd.min() < 0.0:
+                bad = Verdict(Level.DAMP, "negative_gain", "controller produced a negative kp or kd")
+            if bad is not None:
+                self.damp_into(state, cmd)
+                extra = self._torque.apply(state, cmd)
+                self._rate.sent(cmd)
+                return decide((bad,) if extra is None else (bad, extra))
+            needed = self._quick_cmd.rules_needed()
+            verdicts = [v for v in (r.apply(state, cmd) for r, use in zip(self._rules, needed) if use)
+                        if v is not None]
         for rule in self.model_rules:
             v = rule.check(state, cmd, mode)
             if v is not None:
                 verdicts.append(v)
                 if v.level >= Level.DAMP:
-                    cmd = self.damping(state)
+                    self.damp_into(state, cmd)
                     self._torque.apply(state, cmd)
                     break
         self._rate.sent(cmd)
-        return cmd, verdicts
+        return decide(tuple(verdicts)) if verdicts else CLEAR

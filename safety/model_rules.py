@@ -38,7 +38,7 @@ class SelfCollisionRule:
         if cmd.kp.max() <= 0.0:
             self._streak = 0
             return None  # no stiffness: nothing is commanded to move anywhere
-        if self._last_q is not None and np.array_equal(cmd.q, self._last_q):
+        if self._last_q is not None and (cmd.q == self._last_q).all():  # array_equal costs 2 us more
             return self._last
         rep = self.model.self_collision(cmd.q, self.clearance_m)
         self._last_q = cmd.q.copy()

@@ -106,6 +106,71 @@ class FallDetector:
         return None
 
 
+class QuickStateCheck:
+    """One pass over the state that says "nothing to report" for the common tick: every StateSanity and
+    FallDetector check at once, in ~8 numpy calls over preallocated scratch instead of ~25. It is
+    conservative: when it returns False, the full rules (which name what is wrong) must run; when it
+    returns True, they would all have returned None."""
+
+    def __init__(self, cfg: RobotConfig) -> None:
+        s = cfg.safety
+        n = cfg.n
+        active = ~cfg.locked_mask
+        lo = cfg.q_lower - s.hard_limit_margin_rad
+        hi = cfg.q_upper + s.hard_limit_margin_rad
+        # |x - mid| <= half over [q; dq]: NaN compares False, so it also catches non-finite readings; a
+        # locked joint gets a huge but finite half so that +-inf there is still caught
+        self._mid = np.concatenate([np.where(active, 0.5 * (lo + hi), 0.0), np.zeros(n)])
+        half = np.where(active, 0.5 * (hi - lo) * (1.0 - 1e-12), 1e300)
+        self._half = np.concatenate([half, cfg.velocity_limit * s.velocity_limit_factor])
+        self._x = np.empty(2 * n)
+        self._ok = np.empty(2 * n, dtype=bool)
+        self._n = n
+        self._all_active = bool(active.all())
+        self._active = active
+        self._quat_tol = s.quat_norm_tol
+        self._cos_tilt = math.cos(s.max_tilt_rad)
+        self._rate2 = s.max_base_rate_rad_s**2
+        self._tmax = s.max_motor_temp_c
+        self._min_height = s.min_base_height_m
+
+    def ok(self, st: RobotState) -> bool:
+        n, x = self._n, self._x
+        if st.qdq is not None:
+            np.subtract(st.qdq.reshape(-1), self._mid, out=x)
+        else:
+            np.subtract(st.q, self._mid[:n], out=x[:n])
+            np.copyto(x[n:], st.dq)
+        np.abs(x, out=x)
+        np.less_equal(x, self._half, out=self._ok)
+        if not self._ok.all():
+            return False
+        w, qx, qy, qz = st.quat_wxyz.tolist()
+        gx, gy, gz = st.gyro.tolist()
+        ax, ay, az = st.acc.tolist()
+        n2 = w * w + qx * qx + qy * qy + qz * qz
+        if not math.isfinite(n2 + gx + gy + gz + ax + ay + az):
+            return False
+        if abs(math.sqrt(n2) - 1.0) > self._quat_tol * (1.0 - 1e-9):
+            return False
+        # tilt = acos(1 - 2 (x^2 + y^2) / |q|^2) <= max  <=>  1 - 2 (x^2 + y^2) / |q|^2 >= cos(max)
+        if 1.0 - 2.0 * (qx * qx + qy * qy) / max(n2, 1e-12) < self._cos_tilt + 1e-12:
+            return False
+        if gx * gx + gy * gy + gz * gz > self._rate2 * (1.0 - 1e-12):
+            return False
+        if st.base_height_m is not None and st.base_height_m < self._min_height:
+            return False
+        if st.motor_fault is not None:
+            f = st.motor_fault if self._all_active else st.motor_fault[self._active]
+            if f.any():
+                return False
+        if st.motor_temp is not None:
+            t = st.motor_temp if self._all_active else st.motor_temp[self._active]
+            if not t.max() <= self._tmax:  # NaN temperatures go to the full rule too
+                return False
+        return True
+
+
 class Watchdog:
     """No fresh state for ``timeout_ticks`` ticks, or ``streak`` consecutive late ticks -> damp."""
 

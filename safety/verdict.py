@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import IntEnum
 
+from gvhc_runtime.records import Mode
+
 
 class Level(IntEnum):
     OK = 0
@@ -24,3 +26,36 @@ class Verdict:
     def to_dict(self) -> dict:
         return {"level": self.level.name, "code": self.code, "message": self.message,
                 "joints": list(self.joints), "values": self.values}
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """The layer's answer to one question of one tick: what it found, and the mode the machine must take
+    now because of it (None: carry on). The loop forces ``force`` and logs ``verdicts``; it never reads
+    levels itself."""
+
+    verdicts: tuple[Verdict, ...] = ()
+    force: Mode | None = None  # DAMP or ESTOP
+    reason: str = ""
+
+    @property
+    def level(self) -> int:
+        return max((int(v.level) for v in self.verdicts), default=0)
+
+
+CLEAR = Decision()  # nothing found (immutable, shared)
+
+
+def decide(verdicts: tuple[Verdict, ...]) -> Decision:
+    """verdicts -> Decision: ESTOP if any verdict is ESTOP level, else DAMP if any is DAMP level; the
+    reason names the first verdict that decided it."""
+    if not verdicts:
+        return CLEAR
+    force, reason = None, ""
+    for v in verdicts:
+        if v.level >= Level.ESTOP:
+            force, reason = Mode.ESTOP, f"safety: {v.code}"
+            break
+        if v.level >= Level.DAMP and force is None:
+            force, reason = Mode.DAMP, f"safety: {v.code}"
+    return Decision(verdicts, force, reason)

@@ -86,8 +86,9 @@ def test_model_factors_change_the_compiled_model(sim, g1_cfg):
 def test_sensor_noise_and_bias_are_seeded(sim, g1_cfg):
     noise = SensorNoise(gyro_std=0.1, quat_std=0.01, q_std=0.01, dq_std=0.1,
                         quat_bias_wxyz=quat_from_rotvec(np.array([0.05, 0.0, 0.0])), q_bias=np.full(g1_cfg.n, 0.02))
-    a = PerturbedBridge(sim, noise=noise, rng=np.random.default_rng(7)).read()
-    b = PerturbedBridge(sim, noise=noise, rng=np.random.default_rng(7)).read()
+    # the simulator refills one state at each read: keep copies
+    a = PerturbedBridge(sim, noise=noise, rng=np.random.default_rng(7)).read().copy()
+    b = PerturbedBridge(sim, noise=noise, rng=np.random.default_rng(7)).read().copy()
     clean = sim.read()
     for f in ("q", "dq", "gyro", "quat_wxyz"):
         assert np.array_equal(getattr(a, f), getattr(b, f))

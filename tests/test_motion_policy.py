@@ -15,7 +15,7 @@ from gvhc_runtime.errors import ConfigError, PolicyError
 from gvhc_runtime.observations import quat_yaw, yaw_rotate
 from gvhc_runtime.onnx_policy import OnnxPolicy
 from gvhc_runtime.policy_config import METADATA_KEY, load_policy_config, policy_config_from_metadata
-from gvhc_runtime.records import RobotState
+from gvhc_runtime.records import JointCommand, RobotState
 from tests.conftest import ROOT
 from tests.onnx_helpers import constant_policy, motion_policy
 
@@ -58,8 +58,9 @@ def _state(rng: np.random.Generator, quat: np.ndarray) -> RobotState:
 
 def _policy_step(ctl: PolicyController, state: RobotState) -> np.ndarray:
     """Run ticks until the policy has run once; its observation (float64)."""
+    out = JointCommand.zero_torque(state.n)
     for _ in range(ctl.decimation):
-        ctl.step(state)
+        ctl.step(state, out)
         if ctl.ran:
             obs = ctl.last_obs.astype(np.float64)
     return obs

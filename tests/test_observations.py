@@ -9,7 +9,7 @@ import numpy as np
 from controllers.policy import PolicyController
 from gvhc_runtime.observations import projected_gravity
 from gvhc_runtime.onnx_policy import OnnxPolicy
-from gvhc_runtime.records import RobotState
+from gvhc_runtime.records import JointCommand, RobotState
 
 
 def _random_state(rng: np.random.Generator, n: int) -> RobotState:
@@ -42,13 +42,14 @@ def test_observation_matches_readme_layout(g1_onnx, g1_cfg):
     rng = np.random.default_rng(3)
     state = _random_state(rng, g1_cfg.n)
     ctl.reset(state)
+    out = JointCommand.zero_torque(g1_cfg.n)
     default = np.array([-0.1, 0.0, 0.0, 0.3, -0.2, 0.0] * 2)
     last_action = np.zeros(12)
     for step in range(1, 4):  # three policy steps: phase and last action advance
         state = _random_state(rng, g1_cfg.n)
-        ctl.step(state)
+        ctl.step(state, out)
         for _ in range(9):  # the 9 ticks between policy steps do not run the policy
-            ctl.step(state)
+            ctl.step(state, out)
         got = ctl.last_obs.astype(np.float64)
         w, x, y, z = state.quat_wxyz
         gravity = np.array([2 * (-z * x + w * y), -2 * (z * y + w * x), 1 - 2 * (w * w + z * z)])
@@ -71,8 +72,9 @@ def test_targets_are_default_plus_scaled_action_and_upper_body_held(g1_onnx, g1_
     ctl = PolicyController(g1_cfg, OnnxPolicy(g1_onnx), tick_dt=0.002, engage_s=0.002)
     state = _random_state(np.random.default_rng(4), g1_cfg.n)
     ctl.reset(state)
-    cmd = ctl.step(state)
-    cmd = ctl.step(state)  # engage blend (one tick) finished
+    cmd = JointCommand.zero_torque(g1_cfg.n)
+    ctl.step(state, cmd)
+    ctl.step(state, cmd)  # engage blend (one tick) finished
     default = np.array([-0.1, 0.0, 0.0, 0.3, -0.2, 0.0] * 2)
     np.testing.assert_allclose(cmd.q[:12], default + 0.25 * ctl.last_action, atol=1e-12)
     np.testing.assert_allclose(cmd.q[12:], 0.0, atol=1e-12)

@@ -18,7 +18,7 @@ from tests.wire_helpers import POLICY, free_port
 
 def test_keyboard_keys_become_modes_and_velocity():
     run = build_run(RunOptions(policy=POLICY, schedule=""))
-    cmd = run.runtime.policy.command
+    cmd = run.policy_controller.command
     kb = KeyboardOperator(cmd, [0.8, 0.5, 1.57], stream=io.StringIO(""))
     run.runtime.operators = [kb]
     try:
@@ -54,7 +54,7 @@ def test_zenoh_keys_drive_a_run():
             time.sleep(0.2)
             run.runtime.run(0.1)
             assert run.runtime.machine.mode == Mode.RUN
-            np.testing.assert_allclose(run.runtime.policy.command, [0.4, 0.0, 1.57])  # clipped to the policy's limit
+            np.testing.assert_allclose(run.policy_controller.command, [0.4, 0.0, 1.57])  # clipped to the policy's limit
             peer.put(KEY_MODE, b"jump")
             time.sleep(0.2)
             run.runtime.run(0.05)

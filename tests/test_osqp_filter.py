@@ -23,6 +23,7 @@ from safety.osqp_filter import OsqpFilter, QpBuildError, QpContext, QpLayout, Ro
 from safety.pin_model import PinModel
 from safety.support import point_in_polygon_margin, support_polygon
 from safety.verdict import Level
+from tests.safety_helpers import filtered
 
 CLEARANCE = -0.02  # capsules over-approximate the links: a little penetration allowed (the shipped config: -0.06)
 ROW_CLEARANCE = CLEARANCE + 0.005  # what the collision rows keep: the filter's default clearance_margin_m
@@ -486,7 +487,7 @@ def test_contradictory_bounds_give_damp_not_an_exception(cfg, pm):
     f.sent(_cmd(cfg, prev))
     layer._rate._prev_q[:] = prev  # the layer's own rate clamp agrees on the last target
     layer._rate._prev_driven[:] = True
-    out, verdicts = layer.filter(_state(cfg, q), _cmd(cfg, q), Mode.RUN)
+    out, verdicts = filtered(layer, _state(cfg, q), _cmd(cfg, q), Mode.RUN)
     assert any(v.code == "osqp_infeasible" and v.level == Level.DAMP for v in verdicts)
     assert not out.kp.any()
 
@@ -541,7 +542,7 @@ def test_layer_integration_clamps_with_a_verdict(cfg, pm):
     f = OsqpFilter(cfg, pm, time_budget_s=None)
     layer = SafetyLayer(cfg, [f])
     q = _arm(cfg, -0.1)
-    out, verdicts = layer.filter(_state(cfg, q), _cmd(cfg, _arm(cfg, -0.3)), Mode.RUN)
+    out, verdicts = filtered(layer, _state(cfg, q), _cmd(cfg, _arm(cfg, -0.3)), Mode.RUN)
     codes = [v.code for v in verdicts]
     assert "osqp_filter" in codes and out.kp.any()
     assert pm.self_collision(out.q).min_distance >= CLEARANCE
@@ -563,7 +564,7 @@ def test_after_the_layer_clamps_the_filter_has_nothing_to_add(cfg, pm):
         state = _state(cfg, q, dq=rng.normal(0, 0.5, cfg.n))
         target = q + rng.normal(0, 0.4, cfg.n)
         target[15:29] = np.clip(target[15:29], cfg.q_default[15:29] - 0.05, cfg.q_default[15:29] + 0.05)
-        out, verdicts = layer.filter(state, _cmd(cfg, target), Mode.RUN)
+        out, verdicts = filtered(layer, state, _cmd(cfg, target), Mode.RUN)
         codes = {v.code for v in verdicts}
         for v in verdicts:
             if v.code.startswith("osqp"):

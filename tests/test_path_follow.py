@@ -205,7 +205,7 @@ def test_follow_needs_a_velocity_policy_and_a_position(tmp_path):
     assert p.returncode == 2 and "--follow steers a velocity-command policy" in p.stderr
     p = _gvhc("run", "--policy", str(POLICY), "--follow", str(ref), "--command", "vx=0.3", "--duration", "0.1")
     assert p.returncode == 2 and "--follow and --command" in p.stderr
-    p = _gvhc("run", "--bridge", "dds", "--domain", "231", "--arm", "--preflight-rate-hz", "250", "--policy", str(POLICY), "--follow", str(ref),
+    p = _gvhc("run", "--bridge", "dds", "--domain", "231", "--arm", "--policy", str(POLICY), "--follow", str(ref),
               "--duration", "0.1")
     assert p.returncode == 2 and "--sim-ground-truth" in p.stderr, p.stderr
 

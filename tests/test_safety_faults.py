@@ -41,7 +41,7 @@ class Recorder:
 def _run_with_act(log, duration: float, wrap):
     """The walking policy, RUN from 2 s, its act replaced by wrap(real_act, clock); the log read back."""
     run = build_run(RunOptions(policy=POLICY, command=(0.5, 0, 0), schedule="stand@0,run@2", log=log))
-    policy = run.runtime.policy.policy
+    policy = run.policy_controller.policy
     policy.act = wrap(policy.act, run.bridge.clock)
     try:
         run.runtime.run(duration)
@@ -144,7 +144,7 @@ def test_state_stops_damping_within_watchdog_and_clean_exit(tmp_path):
     before = [(t, kp) for t, kp, _ in sent if 2.0 - 1e-9 <= t < fired - 1e-9]
     assert len(before) == run.robot.safety.watchdog_ticks - 1
     assert all(np.any(kp > 0) for _, kp in before), "within the timeout the last command is held"
-    assert summary["exit_reason"].startswith("no state")
+    assert summary["exit_reason"].startswith("lost the robot: no state") and summary["ok"] is False
     data = read_log(log)
     assert not data.truncated and data.summary is not None
     assert any(e["data"].get("code") == "stale_state" for e in data.events if e["kind"] == "safety")

@@ -14,6 +14,7 @@ from safety.layer import SafetyLayer
 from safety.model_rules import BalanceRule, SelfCollisionRule
 from safety.pin_model import PinModel
 from safety.verdict import Level
+from tests.safety_helpers import filtered
 
 CFG = load_robot_config("g1_29dof")
 
@@ -44,7 +45,7 @@ def test_arm_through_torso_is_flagged_before_it_is_sent(pm):
     kp, kd = CFG.gain_arrays("stand")
     bad = _arm_through_torso()
     state = _state(bad)  # already there: no rate or torque clamp moves the target away
-    out, verdicts = layer.filter(state, JointCommand(bad, np.zeros(CFG.n), np.zeros(CFG.n), kp, kd), Mode.STAND)
+    out, verdicts = filtered(layer, state, JointCommand(bad, np.zeros(CFG.n), np.zeros(CFG.n), kp, kd), Mode.STAND)
     v = next(v for v in verdicts if v.code == "self_collision")
     assert v.level == Level.DAMP
     assert set(v.joints) == {"torso_link", "left_shoulder_yaw_link"}

@@ -14,6 +14,7 @@ from gvhc_runtime.robot_config import load_robot_config
 from safety.layer import SafetyLayer
 from safety.state_rules import Watchdog, tilt_angle
 from safety.verdict import Level
+from tests.safety_helpers import filtered
 
 CFG = load_robot_config("g1_29dof")
 N = CFG.n
@@ -34,7 +35,7 @@ def _state(q, dq) -> RobotState:
        ckd=arrays(np.float64, N, elements=wild))
 def test_filtered_command_is_always_finite_and_inside_limits(q, dq, cq, cdq, ctau, ckp, ckd):
     layer = SafetyLayer(CFG)
-    out, verdicts = layer.filter(_state(q, dq), JointCommand(cq, cdq, ctau, ckp, ckd), Mode.RUN)
+    out, verdicts = filtered(layer, _state(q, dq), JointCommand(cq, cdq, ctau, ckp, ckd), Mode.RUN)
     for a in (out.q, out.dq, out.tau, out.kp, out.kd):
         assert np.isfinite(a).all()
     assert np.all(out.q >= CFG.q_lower) and np.all(out.q <= CFG.q_upper)
@@ -50,7 +51,7 @@ def test_feasible_command_passes_unchanged():
     kp, kd = CFG.gain_arrays("stand")
     state = _state(CFG.q_default.copy(), np.zeros(N))
     cmd = JointCommand(CFG.q_default + 0.01, np.zeros(N), np.zeros(N), kp, kd)
-    out, verdicts = layer.filter(state, cmd, Mode.STAND)
+    out, verdicts = filtered(layer, state, cmd, Mode.STAND)
     assert verdicts == []
     np.testing.assert_array_equal(out.q, cmd.q)
 
@@ -58,33 +59,33 @@ def test_feasible_command_passes_unchanged():
 def test_state_sanity_and_fall_verdicts():
     layer = SafetyLayer(CFG)
     ok = _state(CFG.q_default.copy(), np.zeros(N))
-    assert layer.check_state(ok) == []
+    assert layer.check_state(ok).verdicts == ()
     bad_q = _state(CFG.q_default.copy(), np.zeros(N))
     bad_q.q[3] = float("nan")
-    (v,) = layer.check_state(bad_q)
+    (v,) = layer.check_state(bad_q).verdicts
     assert v.level == Level.DAMP and v.code == "nan_state" and v.joints == ("left_knee_joint",)
     beyond = _state(CFG.q_default.copy(), np.zeros(N))
     beyond.q[3] = CFG.q_upper[3] + 0.2
-    assert [v.code for v in layer.check_state(beyond)] == ["joint_reading"]
+    assert [v.code for v in layer.check_state(beyond).verdicts] == ["joint_reading"]
     hot = _state(CFG.q_default.copy(), np.zeros(N))
     hot.motor_temp = np.full(N, 40.0)
     hot.motor_temp[20] = 120.0
-    assert layer.check_state(hot)[0].joints == ("left_wrist_pitch_joint",)
+    assert layer.check_state(hot).verdicts[0].joints == ("left_wrist_pitch_joint",)
     fault = _state(CFG.q_default.copy(), np.zeros(N))
     fault.motor_fault = np.zeros(N, dtype=np.uint32)
     fault.motor_fault[7] = 0x4
-    assert layer.check_state(fault)[0].code == "motor_fault"
+    assert layer.check_state(fault).verdicts[0].code == "motor_fault"
     tipped = _state(CFG.q_default.copy(), np.zeros(N))
     a = 1.2  # rad about x
     tipped.quat_wxyz = np.array([math.cos(a / 2), math.sin(a / 2), 0, 0])
     assert math.isclose(tilt_angle(tipped.quat_wxyz), a, rel_tol=1e-9)
-    assert [v.code for v in layer.check_state(tipped)] == ["tilt"]
+    assert [v.code for v in layer.check_state(tipped).verdicts] == ["tilt"]
     low = _state(CFG.q_default.copy(), np.zeros(N))
     low.base_height_m = 0.2
-    assert [v.code for v in layer.check_state(low)] == ["base_height"]
+    assert [v.code for v in layer.check_state(low).verdicts] == ["base_height"]
     unnorm = _state(CFG.q_default.copy(), np.zeros(N))
     unnorm.quat_wxyz = np.array([1.2, 0, 0, 0])
-    assert [v.code for v in layer.check_state(unnorm)] == ["quat_norm"]
+    assert [v.code for v in layer.check_state(unnorm).verdicts] == ["quat_norm"]
 
 
 def test_watchdog_counts_stale_and_late_ticks():
@@ -107,7 +108,7 @@ def test_target_rate_limit_ramps_a_jump():
     target[0] += 1.2
     qs = []
     for _ in range(4):
-        out, _ = layer.filter(state, JointCommand(target.copy(), np.zeros(N), np.zeros(N), kp, kd))
+        out, _ = filtered(layer, state, JointCommand(target.copy(), np.zeros(N), np.zeros(N), kp, kd))
         qs.append(out.q[0])
     d0 = CFG.q_default[0]
     # first tick: the step limit (0.5 rad); then the torque limit of the motor (88 N m at kp 150) binds

@@ -1,10 +1,10 @@
 """Sim-in-the-loop across processes: the runtime drives the virtual G1 over the real wire (DDS, Zenoh).
 
-On the shared 2-core VMs these tests run on, the hypervisor stalls a process for 10-100 ms several times
-a minute (measured: the virtual G1 alone loses ~20 of 4000 ticks in 8 s, worst 65-130 ms). The long runs
-therefore relax the runtime's watchdog from the robot's 3 ticks to 300 ms and the virtual G1's command
-timeout from 100 to 300 ms, and a 20 s walk gets one reported retry; the tests of the watchdog and of the
-timeout themselves keep the defaults.
+Both processes run as a user would start them: real-time scheduling (SCHED_FIFO, pinned to different
+CPUs), the robot's own 3-tick watchdog, the virtual G1's 0.1 s command timeout, the pre-flight's 500 Hz.
+Nothing is retried. The shared 2-core VMs these tests run on are still paused by their hypervisor now and
+then; a run such a pause ended early must have ended safe (damping, exit 1, the watchdog's reason, the
+stall measured by one of the processes), and the test says so in a warning with both processes' figures.
 """
 
 from __future__ import annotations
@@ -14,108 +14,92 @@ import os
 import signal
 import threading
 import time
+import warnings
 
 import numpy as np
 import pytest
 
 from gvhc_runtime.log_reader import read_log
 from gvhc_runtime.records import JointCommand
-from tests.wire_helpers import POLICY, domain_for, free_port, gvhc, read_status, start_server, stop, \
-    transport_args  # fmt: skip
-
-
-HOST_STALLED_PREFLIGHT = "pre-flight refused to arm: state rate"
-
-
-def _walk(kind: str, tmp_path, attempt: int) -> tuple[dict | None, dict, str]:
-    dom, port = domain_for(f"walk-{kind}-{attempt}"), free_port()
-    status = tmp_path / f"vg{attempt}.json"
-    server = start_server(kind, dom, port, status, "--cmd-timeout", "0.3")
-    try:
-        summary = tmp_path / f"s{attempt}.json"
-        run = gvhc("run", "--bridge", kind, *transport_args(kind, dom, port, "client"), "--arm", "--preflight-rate-hz", "250", "--sim-ground-truth",
-                   "--watchdog-ticks", "150", "--policy", str(POLICY), "--command", "vx=0.5", "--duration", "22",
-                   "--schedule", "stand@0,run@2", "--summary-json", str(summary))
-        out, err = run.communicate(timeout=120)
-        if run.returncode != 0 and HOST_STALLED_PREFLIGHT in err:
-            return None, read_status(status), err  # the host stalled both processes: a try, not a verdict
-        assert run.returncode == 0, err
-        return json.loads(summary.read_text()), read_status(status), err
-    finally:
-        stop(server)
+from tests.wire_helpers import POLICY, domain_for, ended_safe_on_a_measured_stall, free_port, gvhc, read_status, \
+    start_server, stop, transport_args  # fmt: skip
 
 
 @pytest.mark.parametrize("kind", ["dds", "zenoh"])
 def test_foreign_policy_walks_20s_against_the_virtual_g1(kind, tmp_path):
-    # Retries, reported: a run the host stalled for seconds in all (both processes' stall totals are in the
-    # message) says nothing about the runtime; one stalled ~2.5 s walked at 0.95 m/s. Three failures fail it.
-    tries = []
-    for attempt in range(3):
-        s, vg, err = _walk(kind, tmp_path, attempt)
-        if s is None:
-            ok = False
-            tries.append({"pre-flight": err.strip().splitlines()[-1], "virtual_g1_stalled_s": vg["stalled_s"]})
-            continue
-        walked = s["final_mode"] == "RUN" and not s["fell"] and s["min_base_height_m"] > 0.5
-        # it walks forward at roughly the commanded 0.5 m/s (the wire's latency makes this LSTM policy's gait
-        # a little faster than in lockstep: 0.50-0.66 m/s measured here)
-        ok = walked and 0.3 < s["mean_forward_speed_mps"] < 0.8
-        tries.append({"walked": walked, "speed": s["mean_forward_speed_mps"], "runtime_skipped_s": s["skipped_ticks"] * 0.002,
-                      "virtual_g1_stalled_s": vg["stalled_s"], "safety": s["safety_ticks_by_code"]})
-        if ok:
-            break
-    assert ok, tries
-    assert s["run_time_s"] > 19.5  # RUN from 2 s of a 22 s run; host stalls skip a few tens of ms
+    dom, port = domain_for(f"walk-{kind}"), free_port()
+    status = tmp_path / "vg.json"
+    server = start_server(kind, dom, port, status)
+    summary = tmp_path / "s.json"
+    try:
+        run = gvhc("run", "--bridge", kind, *transport_args(kind, dom, port, "client"), "--arm", "--sim-ground-truth",
+                   "--policy", str(POLICY), "--command", "vx=0.5", "--duration", "22",
+                   "--schedule", "stand@0,run@2", "--summary-json", str(summary))
+        out, err = run.communicate(timeout=120)
+        vg = read_status(status)
+    finally:
+        stop(server)
+    assert summary.exists(), err
+    s = json.loads(summary.read_text())
+    assert realtime_of(s), s["realtime"]
     assert vg["dropped_bad_crc"] == 0 and vg["dropped_mode_machine"] == 0
+    if not s["ok"]:
+        warnings.warn(ended_safe_on_a_measured_stall(run.returncode, s, vg))
+        return
+    assert run.returncode == 0, err
+    assert s["final_mode"] == "RUN" and not s["fell"] and s["min_base_height_m"] > 0.5
+    # it walks forward at roughly the commanded 0.5 m/s (the wire's latency makes this LSTM policy's gait
+    # a little faster than in lockstep: 0.50-0.66 m/s measured here)
+    assert 0.3 < s["mean_forward_speed_mps"] < 0.8, s
+    assert s["run_time_s"] > 19.5
     # commands kept arriving all along: the robot's command timeout never fired before the runtime ended
     assert all(e["t"] > 20.0 for e in vg["events"] if e["event"] == "zero_torque"), vg["events"]
+
+
+def realtime_of(summary: dict) -> bool:
+    return bool(summary["realtime"]["realtime"]) and summary["realtime"]["policy"] == "SCHED_FIFO"
 
 
 def test_runtime_killed_the_virtual_g1_goes_limp_within_its_timeout(tmp_path):
     dom = domain_for("kill-runtime")
     status = tmp_path / "vg.json"
-    # 0.3 s, not 0.1: this host stalls a process for up to ~130 ms, which fired a 0.1 s timeout mid-run once
-    server = start_server("dds", dom, 0, status, "--cmd-timeout", "0.3")
+    server = start_server("dds", dom, 0, status)  # the robot's 0.1 s command timeout
     try:
-        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--preflight-rate-hz", "250", "--duration", "30", "--schedule", "stand@0",
-                   "--watchdog-ticks", "150")
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "30", "--schedule", "stand@0")
         deadline = time.time() + 30
         while read_status(status)["commands_applied"] < 500 and time.time() < deadline:
             time.sleep(0.1)
-        assert not read_status(status)["zero_torque"]
+        before = read_status(status)
         os.kill(run.pid, signal.SIGKILL)
         run.communicate(timeout=10)
         time.sleep(0.9)
         vg = read_status(status)
     finally:
         stop(server)
-    assert vg["zero_torque"] and vg["timeouts"] == 1
-    assert vg["zero_torque_since_t"] - vg["last_command_t"] <= 0.3 + 0.0041  # the timeout, to within two ticks
+    assert vg["zero_torque"] and vg["timeouts"] == before["timeouts"] + 1
+    if before["timeouts"]:  # a stall of the runtime mid-run fired it earlier: measured, reported
+        warnings.warn(f"the virtual G1's command timeout fired {before['timeouts']} time(s) before the kill: "
+                      f"{[e for e in before['events'] if e['event'] == 'zero_torque']}")
+    assert vg["zero_torque_since_t"] - vg["last_command_t"] <= 0.1 + 0.0041  # the timeout, to within two ticks
 
 
-def test_virtual_g1_killed_runtime_damps_and_exits_cleanly(tmp_path):
-    # up to 3 tries, only when the host stalled the pre-flight's state-rate window (reported if all do)
-    refusals = []
-    for attempt in range(3):
-        dom = domain_for(f"kill-g1-{attempt}")
-        status = tmp_path / f"vg{attempt}.json"
-        server = start_server("dds", dom, 0, status)
-        log, summary = tmp_path / f"run{attempt}.mcap", tmp_path / f"s{attempt}.json"
-        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--preflight-rate-hz", "250", "--duration", "30", "--schedule",
-                   "stand@0", "--log", str(log), "--summary-json", str(summary))
-        deadline = time.time() + 30
-        while read_status(status)["commands_applied"] < 500 and time.time() < deadline and run.poll() is None:
-            time.sleep(0.1)
-        os.kill(server.pid, signal.SIGKILL)
-        server.communicate(timeout=10)
-        out, err = run.communicate(timeout=30)
-        if run.returncode != 0 and HOST_STALLED_PREFLIGHT in err:
-            refusals.append(err.strip().splitlines()[-1])
-            continue
-        break
-    assert run.returncode == 0, (err, refusals)
+def test_virtual_g1_killed_runtime_damps_and_exits_with_the_reason(tmp_path):
+    dom = domain_for("kill-g1")
+    status = tmp_path / "vg.json"
+    server = start_server("dds", dom, 0, status)
+    log, summary = tmp_path / "run.mcap", tmp_path / "s.json"
+    run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "30", "--schedule",
+               "stand@0", "--log", str(log), "--summary-json", str(summary))
+    deadline = time.time() + 30
+    while read_status(status)["commands_applied"] < 500 and time.time() < deadline and run.poll() is None:
+        time.sleep(0.1)
+    os.kill(server.pid, signal.SIGKILL)
+    server.communicate(timeout=10)
+    out, err = run.communicate(timeout=30)
+    assert run.returncode == 1, err  # the robot was lost: the exit status says so
     s = json.loads(summary.read_text())
-    assert s["exit_reason"].startswith("no state")
+    assert s["exit_reason"].startswith("lost the robot: no state") and not s["ok"]
+    assert "lost the robot" in err
     data = read_log(log)
     assert not data.truncated and data.summary is not None
     safety = [e["data"]["code"] for e in data.events if e["kind"] == "safety"]
@@ -144,7 +128,7 @@ def test_bad_crc_commands_are_dropped_and_a_second_publisher_is_detected(tmp_pat
         th = threading.Thread(target=inject, daemon=True)
         th.start()
         time.sleep(1.0)
-        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--preflight-rate-hz", "250", "--duration", "3", "--schedule", "stand@0")
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "3", "--schedule", "stand@0")
         out, err = run.communicate(timeout=60)
         vg = read_status(status)
     finally:
@@ -166,8 +150,8 @@ def test_remote_start_a_select_walks_the_mode_machine(tmp_path):
 
     port = free_port()
     status = tmp_path / "vg.json"
-    server = start_server("zenoh", 0, port, status, "--cmd-timeout", "0.3")
-    log = tmp_path / "run.mcap"
+    server = start_server("zenoh", 0, port, status)
+    log, summary = tmp_path / "run.mcap", tmp_path / "s.json"
     remote = zenoh.open(zenoh_config(ZenohEndpoints("peer", (), (f"tcp/127.0.0.1:{port}",))))
     try:
         def press(button: str | None) -> None:
@@ -175,8 +159,8 @@ def test_remote_start_a_select_walks_the_mode_machine(tmp_path):
             remote.put(KEY_REMOTE, encode_remote(RemoteState(**held, head=REMOTE_HEAD)))
 
         press(None)  # the remote is alive (pre-flight checks it)
-        run = gvhc("run", "--bridge", "zenoh", "--connect", f"tcp/127.0.0.1:{port}", "--arm", "--preflight-rate-hz", "250", "--operator", "remote",
-                   "--watchdog-ticks", "150", "--policy", str(POLICY), "--duration", "20", "--log", str(log))
+        run = gvhc("run", "--bridge", "zenoh", "--connect", f"tcp/127.0.0.1:{port}", "--arm", "--operator", "remote",
+                   "--policy", str(POLICY), "--duration", "20", "--log", str(log), "--summary-json", str(summary))
         deadline = time.time() + 30
         while read_status(status)["commands_applied"] < 100 and time.time() < deadline:
             time.sleep(0.05)
@@ -187,9 +171,14 @@ def test_remote_start_a_select_walks_the_mode_machine(tmp_path):
             time.sleep(hold_s)
         run.send_signal(signal.SIGINT)  # the operator stops the runtime: Ctrl-C ends in damping
         out, err = run.communicate(timeout=60)
+        vg = read_status(status)
     finally:
         remote.close()
         stop(server)
+    s = json.loads(summary.read_text())
+    if not s["ok"]:
+        warnings.warn(ended_safe_on_a_measured_stall(run.returncode, s, vg))
+        return
     assert run.returncode == 0, err
     modes = [(e["data"]["from"], e["data"]["to"], e["data"]["reason"]) for e in read_log(log).events
              if e["kind"] == "mode"]
@@ -202,14 +191,14 @@ def test_preflight_refuses_wrong_mode_machine_and_stale_state(tmp_path):
     status = tmp_path / "vg.json"
     server = start_server("dds", dom, 0, status, "--mode-machine", "4")
     try:
-        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--preflight-rate-hz", "250", "--duration", "2", "--schedule", "stand@0")
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "2", "--schedule", "stand@0")
         out, err = run.communicate(timeout=60)
     finally:
         stop(server)
     assert run.returncode == 2 and "mode_machine" in err and "robot reports 4" in err
     assert read_status(status)["commands_applied"] == 0
     # nobody publishes state at all
-    run = gvhc("run", "--bridge", "dds", "--domain", str(domain_for("nobody")), "--arm", "--preflight-rate-hz", "250", "--duration", "2")
+    run = gvhc("run", "--bridge", "dds", "--domain", str(domain_for("nobody")), "--arm", "--duration", "2")
     out, err = run.communicate(timeout=60)
     assert run.returncode == 2 and "state rate" in err
 
@@ -227,7 +216,7 @@ def test_observe_and_shadow_publish_nothing(flag, tmp_path):
     log = tmp_path / "run.mcap"
     try:
         run = gvhc("run", "--bridge", "dds", "--domain", str(dom), flag, "--duration", "2", "--schedule", "stand@0",
-                   "--log", str(log))
+                   "--log", str(log), "--summary-json", str(tmp_path / "s.json"))
         while run.poll() is None:
             sub.take()
             time.sleep(0.005)
@@ -237,7 +226,11 @@ def test_observe_and_shadow_publish_nothing(flag, tmp_path):
     finally:
         stop(server)
         tr.close()
-    assert run.returncode == 0, err
+    s = json.loads((tmp_path / "s.json").read_text())
+    if not s["ok"]:
+        warnings.warn(ended_safe_on_a_measured_stall(run.returncode, s, vg))
+    else:
+        assert run.returncode == 0, err
     assert sub.count == 0 and vg["commands_received"] == 0
     data = read_log(log)
     assert len(data.state["t"]) > 500  # it listened and logged the whole time
@@ -249,12 +242,12 @@ def test_a_second_publisher_appearing_later_is_reported(tmp_path):
 
     dom = domain_for("late-publisher")
     status = tmp_path / "vg.json"
-    server = start_server("dds", dom, 0, status, "--cmd-timeout", "0.3")
-    log = tmp_path / "run.mcap"
+    server = start_server("dds", dom, 0, status)
+    log, summary = tmp_path / "run.mcap", tmp_path / "s.json"
     tr = None
     try:
-        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--preflight-rate-hz", "250", "--duration", "6", "--schedule", "stand@0",
-                   "--watchdog-ticks", "150", "--log", str(log))
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "6", "--schedule", "stand@0",
+                   "--log", str(log), "--summary-json", str(summary))
         deadline = time.time() + 30
         while read_status(status)["commands_applied"] < 200 and time.time() < deadline:
             time.sleep(0.05)
@@ -265,10 +258,15 @@ def test_a_second_publisher_appearing_later_is_reported(tmp_path):
             pub(other)
             time.sleep(0.01)
         out, err = run.communicate()
+        vg = read_status(status)
     finally:
         if tr is not None:
             tr.close()
         stop(server)
-    assert run.returncode == 0, err
+    s = json.loads(summary.read_text())
+    if not s["ok"]:
+        warnings.warn(ended_safe_on_a_measured_stall(run.returncode, s, vg))
+    else:
+        assert run.returncode == 0, err
     alerts = [e["data"] for e in read_log(log).events if e["kind"] == "alert"]
     assert alerts and alerts[0]["code"] == "foreign_lowcmd"

@@ -68,3 +68,28 @@ def stop(p: subprocess.Popen) -> tuple[str, str]:
     except subprocess.TimeoutExpired:
         p.kill()
         return p.communicate()
+
+
+TIMING_CODES = ("stale_state", "overrun_streak")
+
+
+def timing_report(summary: dict, vg: dict) -> str:
+    """Both processes' timing figures, for a test that reports a host stall instead of retrying."""
+    return (f"runtime: {summary.get('overruns')} overruns, {summary.get('skipped_ticks')} skipped ticks "
+            f"(at most {summary.get('max_skipped_in_one_overrun')} in one), lateness max "
+            f"{summary.get('lateness_us_max')} us; virtual G1: {vg.get('stalls')} stalls, {vg.get('stalled_s')} s "
+            f"stalled, max lateness {vg.get('max_lateness_s')} s")
+
+
+def ended_safe_on_a_measured_stall(rc: int, summary: dict, vg: dict) -> str:
+    """What must hold when a run did not finish as planned: the runtime exited 1, the robot ended in
+    damping, the reason is a timing one (the watchdog), and the stall that caused it was measured by one of
+    the two processes. Returns the report (the caller warns with it); raises AssertionError otherwise."""
+    report = timing_report(summary, vg)
+    assert rc == 1, f"exit {rc}: {summary.get('exit_reason')} ({report})"
+    assert summary["final_mode"] in ("DAMP", "ESTOP"), summary["final_mode"]
+    assert any(code in summary["exit_reason"] for code in TIMING_CODES) or \
+        summary["exit_reason"].startswith("lost the robot"), summary["exit_reason"]  # fmt: skip
+    assert summary["skipped_ticks"] > 0 or vg.get("stalls", 0) > 0 or summary["lateness_us_max"] > 20_000, \
+        f"damped for timing without a measured stall: {report}"  # fmt: skip
+    return f"host stall ended the run safely ({summary['exit_reason']}): {report}"

@@ -1,0 +1,155 @@
+"""Real-time scheduling for wall-clock runs: SCHED_FIFO, CPU affinity, locked memory.
+
+The robot's computer is never idle (cameras, perception, logging): at normal priority a 500 Hz Python loop
+beside two busy processes was descheduled for most of its ticks and the G1 fell; under SCHED_FIFO the same
+run walked. So every wall-clock run (``gvhc run`` without ``--lockstep``, ``gvhc sim-server``) asks for it.
+
+Two steps, because the transport's receive threads are created while the run is built and inherit the
+creating thread's scheduling:
+
+1. ``prepare``: before anything is built, the main thread takes its CPU and SCHED_FIFO at ``priority + 1``
+   and memory is locked. Threads created from now on (Cyclone DDS's receive threads, Zenoh's runtime)
+   inherit that: a state that arrives preempts the tick thread's final spin instead of waiting behind it.
+2. ``enter_tick``: after the build, the main thread drops to ``priority``: it is the tick thread now.
+
+The default priority (45) stays below the 50 at which a PREEMPT_RT kernel runs its interrupt threads, so
+the network card is never starved by a spinning control loop; any SCHED_FIFO priority beats every
+normal process. Where the OS refuses, ``report.problems`` says why and how to grant it; with
+``require`` the run refuses instead of starting at normal priority.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import resource
+from dataclasses import asdict, dataclass, field
+
+from gvhc_runtime.errors import GvhcError
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+DEFAULT_PRIORITY = 45
+
+GRANT_HINT = ("grant it: as root, or put '<user> - rtprio 95' and '<user> - memlock unlimited' in "
+              "/etc/security/limits.d/99-gvhc.conf and log in again (README: Real-time scheduling)")
+
+
+class RealtimeError(GvhcError):
+    """Real-time scheduling was required and the OS refused it."""
+
+
+@dataclass(slots=True)
+class RealtimeOptions:
+    """enabled: ask for real-time scheduling at all; priority: SCHED_FIFO priority of the tick thread
+    (receive threads get one more); cpu: the tick thread's CPU (None: the default, see default_cpu; -1:
+    no pinning); lock_memory: mlockall; require: refuse to run without all of it."""
+
+    enabled: bool = True
+    priority: int = DEFAULT_PRIORITY
+    cpu: int | None = None
+    lock_memory: bool = True
+    require: bool = False
+
+    def validate(self, where: str = "--rt-priority") -> None:
+        lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+        if not lo <= self.priority < hi:  # priority + 1 goes to the receive threads
+            raise GvhcError(f"{where} {self.priority}: expected {lo}..{hi - 1} (SCHED_FIFO)")
+        n = os.cpu_count() or 1
+        if self.cpu is not None and not -1 <= self.cpu < n:
+            raise GvhcError(f"--cpu {self.cpu}: this computer has CPUs 0..{n - 1} (-1: no pinning)")
+
+
+@dataclass(slots=True)
+class RealtimeReport:
+    """What was actually obtained (goes into the pre-flight, the log's metadata and the run summary)."""
+
+    policy: str = "SCHED_OTHER"
+    priority: int = 0
+    receive_priority: int = 0
+    cpus: list[int] = field(default_factory=list)
+    memory_locked: bool = False
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def realtime(self) -> bool:
+        return self.policy == "SCHED_FIFO" and self.memory_locked
+
+    def line(self) -> str:
+        if self.policy == "SCHED_FIFO":
+            s = f"SCHED_FIFO {self.priority} (receive threads {self.receive_priority})"
+        else:
+            s = "normal priority (SCHED_OTHER)"
+        s += f" on CPU {','.join(map(str, self.cpus))}" + (", memory locked" if self.memory_locked else "")
+        return s
+
+    def to_dict(self) -> dict:
+        return asdict(self) | {"realtime": self.realtime, "line": self.line()}
+
+
+def default_cpu(role: str) -> int:
+    """The last CPU for the runtime's tick thread, the one before it for the virtual G1, so the two
+    processes of a dry run never share a core; -1 (no pinning) on a one-CPU computer."""
+    n = os.cpu_count() or 1
+    if n < 2:
+        return -1
+    return n - 1 if role == "runtime" else n - 2
+
+
+def _mlockall() -> str | None:
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+        return None
+    err = ctypes.get_errno()
+    soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    limit = "unlimited" if soft == resource.RLIM_INFINITY else f"{soft // 1024} KiB"
+    return f"mlockall refused ({os.strerror(err)}; RLIMIT_MEMLOCK {limit})"
+
+
+def prepare(opts: RealtimeOptions, role: str = "runtime") -> RealtimeReport:
+    """Step 1 (before the run is built): CPU, SCHED_FIFO at priority + 1, locked memory.
+
+    Never raises for a refusal unless ``opts.require``; each refusal is one line in ``problems``."""
+    rep = RealtimeReport(cpus=sorted(os.sched_getaffinity(0)))
+    if not opts.enabled:
+        return rep
+    opts.validate()
+    cpu = default_cpu(role) if opts.cpu is None else opts.cpu
+    if cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            rep.cpus = [cpu]
+        except OSError as e:
+            rep.problems.append(f"CPU {cpu} refused ({e.strerror})")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.priority + 1))
+        rep.policy, rep.priority = "SCHED_FIFO", opts.priority + 1
+        rep.receive_priority = opts.priority + 1
+    except OSError as e:
+        soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+        rep.problems.append(f"SCHED_FIFO {opts.priority + 1} refused ({e.strerror}; RLIMIT_RTPRIO {soft})")
+    if opts.lock_memory:
+        why = _mlockall()
+        if why is None:
+            rep.memory_locked = True
+        else:
+            rep.problems.append(why)
+    if rep.problems and opts.require:
+        raise RealtimeError(f"real-time scheduling required (--require-realtime) but {'; '.join(rep.problems)}: "
+                            f"{GRANT_HINT}")
+    return rep
+
+
+def enter_tick(opts: RealtimeOptions, rep: RealtimeReport) -> RealtimeReport:
+    """Step 2 (after the build, on the thread that will tick): drop to the tick priority."""
+    if rep.policy == "SCHED_FIFO":
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.priority))
+        rep.priority = opts.priority
+    return rep
+
+
+def problem_line(rep: RealtimeReport) -> str | None:
+    """The one line a run prints when it continues without (all of) real-time scheduling."""
+    if not rep.problems:
+        return None
+    return f"real-time: {'; '.join(rep.problems)}: running with {rep.line()}; {GRANT_HINT}"

@@ -1,0 +1,151 @@
+"""The real-time contract: a steady-state tick leaves nothing behind, and wall-clock runs get real-time
+scheduling (or say why not)."""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from gvhc_runtime.realtime import RealtimeOptions, default_cpu, enter_tick, prepare, problem_line
+from gvhc_runtime.records import Mode
+from gvhc_runtime.wiring import RunOptions, build_run
+from tests.conftest import ROOT
+
+POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
+
+
+def _blocks() -> int:
+    gc.collect()
+    return sys.getallocatedblocks()
+
+
+@pytest.mark.parametrize("with_log", [False, True])
+def test_steady_state_run_ticks_do_not_grow_memory_or_import(tmp_path, with_log):
+    run = build_run(RunOptions(policy=POLICY, command=(0.5, 0.0, 0.0), schedule="stand@0,run@1",
+                               log=tmp_path / "run.mcap" if with_log else None))
+    rt = run.runtime
+    try:
+        rt.run(2.5)  # STAND, then RUN from 1 s: every code path of a RUN tick has run once
+        assert rt.machine.mode == Mode.RUN
+        modules = set(sys.modules)
+        rt.run(2.0)  # 1000 RUN ticks
+        after_1000 = _blocks()
+        rt.run(4.0)  # 2000 more
+        after_3000 = _blocks()
+        assert rt.machine.mode == Mode.RUN and rt.stats.ticks == 2000
+        assert set(sys.modules) == modules, "a tick imported something"
+    finally:
+        run.close()
+    # a leak of even one object per tick would be 2000 blocks here; a few are the interpreter's own caches
+    assert after_3000 - after_1000 < 50, (after_1000, after_3000)
+
+
+def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
+    # in a child: SCHED_FIFO and mlockall must not leak into the test process
+    code = (
+        "import json, os\n"
+        "from gvhc_runtime.realtime import RealtimeOptions, prepare, enter_tick\n"
+        "o = RealtimeOptions(priority=30, cpu=0)\n"
+        "r = prepare(o, 'runtime')\n"
+        "recv = os.sched_getparam(0).sched_priority\n"
+        "enter_tick(o, r)\n"
+        "print(json.dumps({'report': r.to_dict(), 'recv': recv, 'tick': os.sched_getparam(0).sched_priority,"
+        " 'policy': os.sched_getscheduler(0), 'cpus': sorted(os.sched_getaffinity(0))}))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout)
+    rep = got["report"]
+    if os.geteuid() != 0:
+        pytest.skip(f"not root: the OS may refuse real-time scheduling here ({rep['problems']})")
+    assert rep["realtime"] and rep["problems"] == []
+    assert got["policy"] == os.SCHED_FIFO and got["recv"] == 31 and got["tick"] == 30 and got["cpus"] == [0]
+    assert "SCHED_FIFO 30 (receive threads 31) on CPU 0, memory locked" == rep["line"]
+
+
+def test_a_refusal_is_one_line_with_the_fix_or_an_error_when_required():
+    code = (
+        "import os, resource, json\n"
+        "from gvhc_runtime.realtime import RealtimeOptions, RealtimeError, prepare, problem_line\n"
+        "resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))\n"
+        "resource.setrlimit(resource.RLIMIT_MEMLOCK, (0, 0))\n"
+        "if os.geteuid() == 0:\n"
+        "    import ctypes; libc = ctypes.CDLL('libc.so.6', use_errno=True)\n"
+        "    PR_CAPBSET_DROP = 24\n"
+        "    for cap in (14, 23):  # CAP_IPC_LOCK, CAP_SYS_NICE\n"
+        "        libc.prctl(PR_CAPBSET_DROP, cap, 0, 0, 0)\n"
+        "    os.setgroups([]); os.setgid(65534); os.setuid(65534)\n"
+        "r = prepare(RealtimeOptions(cpu=-1), 'runtime')\n"
+        "line = problem_line(r)\n"
+        "try:\n"
+        "    prepare(RealtimeOptions(cpu=-1, require=True), 'runtime'); err = None\n"
+        "except RealtimeError as e:\n"
+        "    err = str(e)\n"
+        "print(json.dumps({'line': line, 'err': err, 'rt': r.realtime}))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout)
+    assert not got["rt"]
+    assert "SCHED_FIFO 46 refused" in got["line"] and "mlockall refused" in got["line"]
+    assert "rtprio" in got["line"] and "limits.d" in got["line"] and "\n" not in got["line"]
+    assert got["err"] is not None and "--require-realtime" in got["err"]
+
+
+def test_default_cpus_keep_the_two_processes_of_a_dry_run_apart():
+    n = os.cpu_count() or 1
+    if n < 2:
+        assert default_cpu("runtime") == default_cpu("virtual_g1") == -1
+    else:
+        assert default_cpu("runtime") == n - 1 and default_cpu("virtual_g1") == n - 2
+
+
+def test_bad_realtime_flags_are_one_line_errors():
+    for args, msg in ((["--rt-priority", "0"], "--rt-priority 0"), (["--cpu", "999"], "--cpu 999"),
+                      (["--rate", "0"], "--rate 0"), (["--duration", "nan"], "--duration nan"),
+                      (["--duration", "-5"], "--duration -5.0")):
+        p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", *args], cwd=ROOT, capture_output=True,
+                           text=True, timeout=60)
+        assert p.returncode == 2 and msg in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+def test_a_wall_clock_run_records_its_scheduling(tmp_path):
+    summary, log = tmp_path / "s.json", tmp_path / "run.mcap"
+    p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--duration", "1.5", "--schedule", "stand@0",
+                        "--no-status", "--summary-json", str(summary), "--log", str(log)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(summary.read_text())
+    from gvhc_runtime.log_reader import read_log
+
+    meta = json.loads(read_log(log).metadata["realtime"])
+    assert meta["policy"] == s["realtime"]["policy"] and meta["cpus"] == s["realtime"]["cpus"]
+    if os.geteuid() == 0:
+        assert s["realtime"]["realtime"] and meta["realtime"], s["realtime"]
+
+
+def test_the_exit_status_says_when_safety_damped_or_the_robot_fell(tmp_path):
+    import numpy as np
+
+    from tests.onnx_helpers import constant_policy
+
+    # a policy that throws the legs to one side: the G1 tips over, tilt forces DAMP
+    onnx, cfg = constant_policy(tmp_path, np.array([2.0, 1.5, 0.0, -1.0, 1.0, 0.5] * 2))
+    summary = tmp_path / "s.json"
+    p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--lockstep", "--policy", str(onnx),
+                        "--policy-config", str(cfg), "--duration", "6", "--schedule", "stand@0,run@2", "--no-status",
+                        "--summary-json", str(summary)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    s = json.loads(summary.read_text())
+    assert p.returncode == 1 and not s["ok"], (p.returncode, s["exit_reason"])
+    assert s["safety_forced"] and s["exit_reason"] in p.stderr
+    # the operator's own DAMP (no safety) ends ok, even though the G1 sinks in it
+    p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--lockstep", "--duration", "4",
+                        "--schedule", "stand@0,damp@2", "--no-status", "--summary-json", str(summary)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    s = json.loads(summary.read_text())
+    assert p.returncode == 0 and s["ok"] and s["exit_reason"] == "duration" and s["final_mode"] == "DAMP", s
