@@ -1,10 +1,13 @@
 """Command-to-state round trip over DDS and Zenoh on loopback, two processes; and the runtime's tick
 lateness against the virtual G1 for 60 s.
 
-    .venv/bin/python bench/bench_roundtrip.py [--n 2000] [--lateness-s 60]
+    .venv/bin/python bench/bench_roundtrip.py [--n 2000] [--lateness-s 60] [--objects]
 
 Round trip: this process publishes a LowCmd_ (with CRC) on rt/lowcmd; an echo process answers each one
-with a LowState_ (with CRC) on rt/lowstate; the time from publish to receipt is measured.
+with a LowState_ (with CRC) on rt/lowstate; the time from publish to receipt is measured. Both sides go
+through the codecs and the transports' bytes path (what the G1 bridge and the virtual G1 run): command
+encoded, sent, decoded with its CRC checked, state encoded, sent, decoded with its CRC checked.
+``--objects`` measures the object path instead (IDL objects through ``publisher`` / ``subscribe``).
 """
 
 from __future__ import annotations
@@ -24,15 +27,28 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def echo(kind: str, arg: str, seconds: float) -> None:
+def echo(kind: str, arg: str, seconds: float, objects: bool) -> None:
     from bridges.transport import open_transport
-    from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowState_, make_lowstate
-    from gvhc_runtime.records import RobotState
+    from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec, \
+        crc_ok, lowcmd_to_command, make_lowstate  # fmt: skip
+    from gvhc_runtime.records import JointCommand, RobotState
 
     tr = open_transport(kind, domain=int(arg) if kind == "dds" else 0, listen=(arg,) if kind == "zenoh" else ())
-    sub = tr.subscribe(TOPIC_LOWCMD, LowCmd_)
-    pub = tr.publisher(TOPIC_LOWSTATE, LowState_)
     state = RobotState.zeros(29)
+    if objects:
+        sub, pub = tr.subscribe(TOPIC_LOWCMD, LowCmd_), tr.publisher(TOPIC_LOWSTATE, LowState_)
+
+        def answer(msg, tick: int) -> None:
+            if crc_ok(msg):
+                lowcmd_to_command(msg, 29)
+            pub(make_lowstate(state, mode_machine=5, tick=tick))
+    else:
+        sub, pub = tr.subscribe_latest_bytes(TOPIC_LOWCMD, LowCmd_), tr.publisher_bytes(TOPIC_LOWSTATE, LowState_)
+        cmd_codec, state_codec, cmd = LowCmdCodec(29), LowStateCodec(29), JointCommand.zero_torque(29)
+
+        def answer(data, tick: int) -> None:
+            cmd_codec.decode_into(data, cmd)
+            pub(state_codec.encode(state, mode_machine=5, tick=tick))
     t_end = time.time() + seconds
     tick = 0
     while time.time() < t_end:
@@ -41,31 +57,47 @@ def echo(kind: str, arg: str, seconds: float) -> None:
             time.sleep(0.00005)  # poll, but leave the CPU to the transport's own threads (2 cores)
             continue
         tick += 1
-        pub(make_lowstate(state, mode_machine=5, tick=tick))
+        answer(msg, tick)
     tr.close()
 
 
-def round_trip(kind: str, n: int) -> np.ndarray:
+def round_trip(kind: str, n: int, objects: bool) -> np.ndarray:
     from bridges.transport import open_transport
-    from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowState_, make_lowcmd
+    from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec, \
+        crc_ok, lowstate_to_state, make_lowcmd  # fmt: skip
     from gvhc_runtime.records import JointCommand
 
     with __import__("socket").socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     arg = str(60 + os.getpid() % 100) if kind == "dds" else f"tcp/127.0.0.1:{port}"
-    child = subprocess.Popen([sys.executable, __file__, "--echo", kind, arg, str(n * 0.01 + 15)], cwd=ROOT)
+    child = subprocess.Popen([sys.executable, __file__, "--echo", kind, arg, str(n * 0.01 + 15),
+                              "objects" if objects else "bytes"], cwd=ROOT)
     time.sleep(1.5)
     tr = open_transport(kind, domain=int(arg) if kind == "dds" else 0, connect=(arg,) if kind == "zenoh" else ())
-    pub = tr.publisher(TOPIC_LOWCMD, LowCmd_)
-    sub = tr.subscribe(TOPIC_LOWSTATE, LowState_)
-    cmd = make_lowcmd(JointCommand.zero_torque(29), mode_machine=5)
+    zero = JointCommand.zero_torque(29)
+    if objects:
+        pub, sub = tr.publisher(TOPIC_LOWCMD, LowCmd_), tr.subscribe(TOPIC_LOWSTATE, LowState_)
+        send = lambda: pub(make_lowcmd(zero, mode_machine=5))  # noqa: E731
+
+        def received() -> bool:
+            msg = sub.take()
+            return msg is not None and crc_ok(msg) and lowstate_to_state(msg, 29, 0.0) is not None
+    else:
+        pub, sub = tr.publisher_bytes(TOPIC_LOWCMD, LowCmd_), tr.subscribe_latest_bytes(TOPIC_LOWSTATE, LowState_)
+        cmd_codec, state_codec = LowCmdCodec(29), LowStateCodec(29)
+        state = state_codec.new_state()
+        send = lambda: pub(cmd_codec.encode(zero, mode_machine=5))  # noqa: E731
+
+        def received() -> bool:
+            data = sub.take()
+            return data is not None and bool(state_codec.decode_into(data, state, 0.0).crc_ok)
     time.sleep(1.0)
     out = []
     for i in range(n + 50):
         t0 = time.perf_counter()
-        pub(cmd)
-        while sub.take() is None:
+        send()
+        while not received():
             if time.perf_counter() - t0 > 0.1:
                 break
             time.sleep(0.00005)
@@ -103,15 +135,17 @@ def lateness(seconds: float) -> None:
 
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--echo":
-        echo(sys.argv[2], sys.argv[3], float(sys.argv[4]))
+        echo(sys.argv[2], sys.argv[3], float(sys.argv[4]), sys.argv[5] == "objects")
         return
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=2000)
     ap.add_argument("--lateness-s", type=float, default=60.0)
+    ap.add_argument("--objects", action="store_true", help="IDL objects instead of the codecs' bytes")
     a = ap.parse_args()
+    path = "IDL objects" if a.objects else "codecs, bytes"
     for kind in ("dds", "zenoh"):
-        x = round_trip(kind, a.n) * 1e6
-        print(f"command -> state round trip over {kind}, two processes: p50 {np.percentile(x, 50):.0f} us  "
+        x = round_trip(kind, a.n, a.objects) * 1e6
+        print(f"command -> state round trip over {kind} ({path}), two processes: p50 {np.percentile(x, 50):.0f} us  "
               f"p99 {np.percentile(x, 99):.0f} us  (goal p99 < 300)")
     lateness(a.lateness_s)
 

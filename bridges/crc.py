@@ -58,8 +58,15 @@ def crc32_words(data: bytes | bytearray | memoryview | np.ndarray) -> int:
     """Unitree CRC over ``data`` read as little-endian u32 words (all of them: pass the message
     without its trailing crc word). ``len(data)`` must be a multiple of 4."""
     words = np.frombuffer(data, dtype="<u4") if not isinstance(data, np.ndarray) else data.view("<u4").ravel()
+    return crc32_words_be(words.astype(">u4"))
+
+
+def crc32_words_be(words: np.ndarray) -> int:
+    """The same CRC over ``words``, a contiguous (k,) ``>u4`` array: the message's words already stored
+    big-endian. The codecs fill such an array in place (copying ``<u4`` words into it does the byte swap),
+    so the hot path allocates nothing but the stream below."""
     # each word big-endian, then the bits of every byte reversed = each word bit-reversed, stored LE
-    stream = words.astype(">u4").tobytes().translate(_REV8)
+    stream = words.tobytes().translate(_REV8)
     r = zlib.crc32(stream) ^ 0xFFFFFFFF
     # reverse the 32 bits of the result: reverse each byte's bits, then read the bytes in the other order
     return int.from_bytes(r.to_bytes(4, "little").translate(_REV8), "big")

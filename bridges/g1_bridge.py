@@ -2,22 +2,35 @@
 
 Echoes ``mode_machine`` from the robot's state, puts a CRC on every command, checks the CRC of every
 state (configurable), and watches ``rt/lowcmd`` for any other publisher. In observe and shadow modes it
-publishes nothing at all.
+publishes nothing at all. On the hot path no IDL object is built: states and commands go between the
+transport's bytes and numpy through the codecs of ``bridges.unitree_hg``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from bridges.sim_messages import TOPIC_GROUND_TRUTH, GroundTruth_
+from bridges.sim_messages import TOPIC_GROUND_TRUTH, GroundTruth_, ground_truth_from_cdr
 from bridges.transport import Transport
-from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowState_, crc_ok, lowstate_to_state, make_lowcmd
+from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec
 from gvhc_runtime.clock import Clock, WallClock
+from gvhc_runtime.errors import BridgeError
 from gvhc_runtime.records import BasePose, JointCommand, RobotState
 from gvhc_runtime.robot_config import RobotConfig
 
 
 class G1Bridge:
+    """The G1 as a Bridge.
+
+    read() decodes the newest LowState_ sample straight into one preallocated RobotState and returns that
+    same object every time, refilled in place: the returned state is valid until the next read(); copy
+    it (``RobotState.copy()``) to keep it. A read() that returns None leaves it as it was.
+    write(cmd) encodes and publishes at once and keeps no reference to cmd (the caller reuses it).
+
+    Counters: states (accepted), bad_crc (dropped: wrong crc, or no LowState_ at all), invalid_samples
+    (DDS samples without data, e.g. the robot's writer went away: skipped), sent (commands published).
+    """
+
     def __init__(self, robot: RobotConfig, transport: Transport, *, publish: bool = True, check_crc: bool = True,
                  sim_ground_truth: bool = False) -> None:
         self.robot = robot
@@ -25,38 +38,57 @@ class G1Bridge:
         self.check_crc = check_crc
         self._tr = transport
         self._clock = WallClock()
-        self._state = transport.subscribe(TOPIC_LOWSTATE, LowState_)
+        self._state_codec = LowStateCodec(robot.n)
+        # every motor on but the locked ones (a config's fixed mask: the codec writes it once)
+        self._cmd_codec = LowCmdCodec(robot.n, enabled=~np.asarray(robot.locked_mask, dtype=bool))
+        self._state = self._state_codec.new_state()
+        self._state_sub = transport.subscribe_latest_bytes(TOPIC_LOWSTATE, LowState_)
         # another process commanding the robot is the most dangerous thing on this wire: listen for it
-        self._foreign = transport.subscribe(TOPIC_LOWCMD, LowCmd_, foreign_only=True)
-        self._pub = transport.publisher(TOPIC_LOWCMD, LowCmd_) if publish else None
-        self._gt_sub = transport.subscribe(TOPIC_GROUND_TRUTH, GroundTruth_) if sim_ground_truth else None
+        # (only counted, never decoded)
+        self._foreign = transport.subscribe_latest_bytes(TOPIC_LOWCMD, LowCmd_, foreign_only=True)
+        self._pub = transport.publisher_bytes(TOPIC_LOWCMD, LowCmd_) if publish else None
+        self._gt_sub = transport.subscribe_latest_bytes(TOPIC_GROUND_TRUTH, GroundTruth_) if sim_ground_truth else None
         self._gt: BasePose | None = None
         self.mode_machine: int | None = None  # from the robot's state; no command goes out before it is known
         self.bad_crc = 0
         self.states = 0
         self.sent = 0
-        self.last_msg: LowState_ | None = None
+        self._last: bytes | None = None  # the last accepted LowState_ sample
 
     @property
     def clock(self) -> Clock:
         return self._clock
 
+    @property
+    def invalid_samples(self) -> int:
+        return self._state_sub.invalid
+
+    @property
+    def last_msg(self) -> LowState_ | None:
+        """The last accepted state as a LowState_ object (deserialized on each call: for tools, not a tick)."""
+        return None if self._last is None else LowState_.deserialize(self._last)
+
     def read(self) -> RobotState | None:
-        msg = self._state.take()
-        if msg is None:
+        data = self._state_sub.take()
+        if data is None:
             return None
-        if self.check_crc and not crc_ok(msg):
+        try:
+            info = self._state_codec.decode_into(data, self._state, self._clock.now(), check_crc=self.check_crc)
+        except BridgeError:  # not a LowState_ at all: it cannot carry a valid crc either
+            self.bad_crc += 1
+            return None
+        if info.crc_ok is False:
             self.bad_crc += 1
             return None
         self.states += 1
-        self.last_msg = msg
-        self.mode_machine = int(msg.mode_machine)
-        return lowstate_to_state(msg, self.robot.n, self._clock.now())
+        self._last = data
+        self.mode_machine = info.mode_machine
+        return self._state
 
     def write(self, cmd: JointCommand) -> None:
         if self._pub is None or self.mode_machine is None:
             return
-        self._pub(make_lowcmd(cmd, mode_machine=self.mode_machine, enabled=~self.robot.locked_mask))
+        self._pub(self._cmd_codec.encode(cmd, mode_machine=self.mode_machine))
         self.sent += 1
 
     def foreign_publishers_seen(self) -> int:
@@ -68,9 +100,12 @@ class G1Bridge:
     def ground_truth(self) -> BasePose | None:
         if self._gt_sub is None:
             return None
-        m = self._gt_sub.take()
-        if m is not None:
-            self._gt = BasePose(np.array(m.pos_w), np.array(m.quat_wxyz), np.array(m.lin_vel_b))
+        data = self._gt_sub.take()
+        if data is not None:
+            try:
+                self._gt = ground_truth_from_cdr(data)[1]
+            except BridgeError:  # evaluation only: a bad sample keeps the last pose
+                pass
         return self._gt
 
     def close(self) -> None:

@@ -17,6 +17,7 @@ from typing import TextIO
 
 import numpy as np
 
+from controllers.velocity_command import VelocityCommand
 from gvhc_runtime.loop import Machine
 from gvhc_runtime.records import Mode, RobotState
 
@@ -29,9 +30,10 @@ _STEP_KEYS = {"w": (0, 1), "x": (0, -1), "a": (1, 1), "z": (1, -1), "q": (2, 1),
 class _Inbox:
     """Mode requests and a velocity command handed from an input thread to the tick."""
 
-    def __init__(self, command: np.ndarray | None, max_cmd: np.ndarray) -> None:
+    def __init__(self, command: VelocityCommand | None, max_cmd: np.ndarray) -> None:
         self.command = command
         self.max_cmd = np.asarray(max_cmd, dtype=np.float64)
+        self.source = type(self).__name__
         self._lock = threading.Lock()
         self._modes: list[tuple[Mode, str]] = []
         self._velocity: np.ndarray | None = None
@@ -41,8 +43,8 @@ class _Inbox:
             self._modes.append((mode, reason))
 
     def velocity(self, v: np.ndarray) -> None:
-        with self._lock:
-            self._velocity = np.clip(v, -self.max_cmd, self.max_cmd)
+        with self._lock:  # checked and clamped on the tick, by the command itself
+            self._velocity = np.asarray(v, dtype=np.float64)
 
     def poll(self, t: float, machine: Machine, state: RobotState | None = None) -> None:
         with self._lock:
@@ -54,18 +56,21 @@ class _Inbox:
             else:
                 machine.request(mode, reason)
         if v is not None and self.command is not None:
-            self.command[:] = v
+            self.command.set(v, self.source)
 
 
 class KeyboardOperator(_Inbox):
     """Reads single characters from ``stream`` (default: stdin) on a daemon thread."""
 
-    def __init__(self, command: np.ndarray | None, max_cmd, step: float = 0.1, stream: TextIO | None = None) -> None:
+    def __init__(self, command: VelocityCommand | None, max_cmd, step: float = 0.1,
+                 stream: TextIO | None = None) -> None:
         super().__init__(command, max_cmd)
         import sys
 
         self.step = step
-        self._v = np.zeros(3) if command is None else command.copy()
+        self._v = np.zeros(3) if command is None else command.value.copy()
+        self._lo = -self.max_cmd if command is None else command.lo
+        self._hi = self.max_cmd if command is None else command.hi
         self._stream = stream or sys.stdin
         threading.Thread(target=self._read, name="gvhc-keyboard", daemon=True).start()
 
@@ -83,6 +88,7 @@ class KeyboardOperator(_Inbox):
         elif ch in _STEP_KEYS:
             i, sign = _STEP_KEYS[ch]
             self._v[i] += sign * self.step
+            np.clip(self._v, self._lo, self._hi, out=self._v)  # holding a key never winds up past the range
             self.velocity(self._v.copy())
         elif ch == "0":
             self._v[:] = 0.0
@@ -92,7 +98,7 @@ class KeyboardOperator(_Inbox):
 class ZenohOperator(_Inbox):
     """Subscribes the operator keys on an open ``ZenohTransport`` (or any object with ``subscribe_bytes``)."""
 
-    def __init__(self, transport, command: np.ndarray | None, max_cmd) -> None:
+    def __init__(self, transport, command: VelocityCommand | None, max_cmd) -> None:
         super().__init__(command, max_cmd)
         transport.subscribe_bytes(KEY_VELOCITY, self._on_velocity)
         transport.subscribe_bytes(KEY_MODE, self._on_mode)

@@ -10,14 +10,16 @@ from __future__ import annotations
 import numpy as np
 
 from bridges.remote import RemoteEdges
+from controllers.velocity_command import VelocityCommand
 from gvhc_runtime.loop import Machine
 from gvhc_runtime.records import Mode, RobotState
 
 
 class RemoteOperator:
-    """command: the (3,) array the policy reads, updated in place; max_cmd: (3,) limits (vx, vy, wz)."""
+    """command: the policy's velocity command (set from the sticks); max_cmd: (3,) stick scale (vx, vy, wz)."""
 
-    def __init__(self, command: np.ndarray | None, max_cmd: np.ndarray | list[float], lost_after_s: float = 3.0) -> None:
+    def __init__(self, command: VelocityCommand | None, max_cmd: np.ndarray | list[float],
+                 lost_after_s: float = 3.0) -> None:
         self.command = command
         self.max_cmd = np.asarray(max_cmd, dtype=np.float64)
         self.edges = RemoteEdges(lost_after_s)
@@ -39,4 +41,4 @@ class RemoteOperator:
             machine.request(Mode.DAMP, "remote Select" if "Select" in pressed else "remote L2+B")
         r = self.edges.state
         if self.command is not None and r is not None:
-            self.command[:] = (r.ly * self.max_cmd[0], -r.lx * self.max_cmd[1], -r.rx * self.max_cmd[2])
+            self.command.set((r.ly * self.max_cmd[0], -r.lx * self.max_cmd[1], -r.rx * self.max_cmd[2]), "remote")

@@ -4,6 +4,11 @@ where DDS is a poor fit: Wi-Fi, across subnets, through a Zenoh router or zenoh-
 Both carry the unitree_hg messages on the same names (``rt/lowcmd``, ``rt/lowstate``); Zenoh carries the
 CDR bytes DDS would put on the wire. Loopback-safe defaults: DDS with unicast discovery on ``lo``
 (multicast does not work there), Zenoh with scouting off and explicit endpoints.
+
+Two levels: ``publisher`` / ``subscribe`` take and give IDL objects (tests, tools, SDK interop);
+``publisher_bytes`` / ``subscribe_latest_bytes`` take and give the serialized samples themselves (CDR,
+encapsulation header included: exactly what ``type_.serialize()`` gives and what Unitree's SDK sends),
+for the codecs of ``bridges.unitree_hg`` on the hot path, with no IDL object built on either side.
 """
 
 from __future__ import annotations
@@ -20,16 +25,35 @@ Mode = Literal["peer", "client"]
 class Latest(Protocol):
     """The newest sample of a subscription."""
 
-    count: int  # samples received so far
+    count: int  # samples received so far (with data)
+    invalid: int  # DDS samples without data skipped (the sender's writer or participant went away); Zenoh: 0
 
     def take(self) -> Any | None:
         """The newest sample since the last take, or None."""
         ...
 
 
+class LatestBytes(Protocol):
+    """The newest serialized sample of a subscription, as received (CDR with its encapsulation header)."""
+
+    count: int
+    invalid: int
+
+    def take(self) -> bytes | None:
+        """The newest sample's bytes since the last take, or None."""
+        ...
+
+
 class Transport(Protocol):
     def publisher(self, topic: str, type_: type) -> Callable[[Any], None]: ...
     def subscribe(self, topic: str, type_: type, *, foreign_only: bool = False) -> Latest: ...
+
+    def publisher_bytes(self, topic: str, type_: type) -> Callable[[bytes | memoryview], None]:
+        """Publish samples of type_ already serialized (the CDR bytes, header included, a whole number of
+        4-byte words). The bytes are copied before the call returns, so a reused buffer may be passed."""
+        ...
+
+    def subscribe_latest_bytes(self, topic: str, type_: type, *, foreign_only: bool = False) -> LatestBytes: ...
     def close(self) -> None: ...
 
 
@@ -47,18 +71,66 @@ def cyclone_config(interface: str = "lo", peers: tuple[str, ...] = ("127.0.0.1",
             "</Interfaces></General></Domain></CycloneDDS>")
 
 
+class _DdsLatestBytes:
+    """The newest valid serialized sample of a DDS reader, no IDL object built. cyclonedds' DataReader.take
+    is ``ddspy_take`` (serialized samples and their SampleInfo) followed by the type's deserialize for each
+    sample; this is the first half only.
+
+    Cyclone also delivers samples without data ("invalid samples": the instance's state changed because its
+    writer was deleted, or its participant left or lost its lease; ``DataReader.take`` wraps them in an
+    ``InvalidSample``). They carry no message: skipped and counted in ``invalid``, as Unitree's SDK skips
+    them. A sample with data is kept whatever its instance state (a write-dispose still carries a message).
+    """
+
+    def __init__(self, reader, topic: str) -> None:
+        from cyclonedds._clayer import ddspy_take
+        from cyclonedds.core import InstanceState, SampleState, ViewState
+
+        self._reader = reader  # holds the entity: it is deleted with its last Python reference
+        self._topic = topic
+        self._take = ddspy_take
+        self._mask = SampleState.Any | ViewState.Any | InstanceState.Any  # what DataReader.take asks for
+        self.count = 0
+        self.invalid = 0
+        self.info = None  # SampleInfo of the last sample returned
+
+    def take(self) -> bytes | None:
+        got = self._take(self._reader._ref, self._mask, 16)
+        if type(got) is int:  # a DDS return code
+            raise BridgeError(f"DDS: taking from {self._topic} failed with code {got}")
+        newest = None
+        for data, info in got:
+            if info.valid_data:
+                newest = data
+                self.info = info
+                self.count += 1
+            else:
+                self.invalid += 1
+        return newest
+
 
 class _DdsLatest:
-    def __init__(self, reader) -> None:
-        self._reader = reader
-        self.count = 0
+    """The newest valid sample as an IDL object: only that one is deserialized."""
+
+    def __init__(self, raw: _DdsLatestBytes, type_: type) -> None:
+        self._raw = raw
+        self._type = type_
+
+    @property
+    def count(self) -> int:
+        return self._raw.count
+
+    @property
+    def invalid(self) -> int:
+        return self._raw.invalid
 
     def take(self) -> Any | None:
-        samples = self._reader.take(N=16)
-        if not samples:
+        data = self._raw.take()
+        if data is None:
             return None
-        self.count += len(samples)
-        return samples[-1]
+        msg = self._type.deserialize(data)
+        msg.sample_info = self._raw.info  # as DataReader.take annotates its samples
+        return msg
 
 
 class DdsTransport:
@@ -92,7 +164,30 @@ class DdsTransport:
 
         return DataWriter(self._dp, self._topic(topic, type_), qos=self._wqos).write
 
+    def publisher_bytes(self, topic: str, type_: type) -> Callable[[bytes | memoryview], None]:
+        """A writer of type_ (so discovery, type matching and QoS are those of ``publisher``) fed the
+        serialized sample directly: ``DataWriter.write`` is ``sample.serialize()`` then ``ddspy_write``;
+        this is the second half. ``ddspy_write`` takes any buffer and copies it into Cyclone's sample
+        before it returns."""
+        from cyclonedds._clayer import ddspy_write
+        from cyclonedds.pub import DataWriter
+
+        writer = DataWriter(self._dp, self._topic(topic, type_), qos=self._wqos)
+
+        def write(data: bytes | memoryview) -> None:
+            ret = ddspy_write(writer._ref, data)  # the closure holds the writer alive
+            if ret < 0:
+                raise BridgeError(f"DDS: writing a {len(data)}-byte sample on {topic} failed with code {ret}")
+
+        return write
+
     def subscribe(self, topic: str, type_: type, *, foreign_only: bool = False) -> Latest:
+        return _DdsLatest(self._reader(topic, type_, foreign_only), type_)
+
+    def subscribe_latest_bytes(self, topic: str, type_: type, *, foreign_only: bool = False) -> LatestBytes:
+        return self._reader(topic, type_, foreign_only)
+
+    def _reader(self, topic: str, type_: type, foreign_only: bool) -> _DdsLatestBytes:
         from cyclonedds.core import Qos
         from cyclonedds.sub import DataReader
 
@@ -100,7 +195,7 @@ class DdsTransport:
         if foreign_only:
             qos = Qos(self._Policy.Reliability.BestEffort, self._Policy.History.KeepLast(1),
                       self._Policy.IgnoreLocal.Participant)
-        return _DdsLatest(DataReader(self._dp, self._topic(topic, type_), qos=qos))
+        return _DdsLatestBytes(DataReader(self._dp, self._topic(topic, type_), qos=qos), topic)
 
     def close(self) -> None:
         self._topics.clear()
@@ -132,16 +227,17 @@ def zenoh_config(ep: ZenohEndpoints):
     return conf
 
 
-class _ZenohLatest:
+class _ZenohLatestBytes:
     """Samples wait in a Rust-side ring (newest kept); taking them needs no Python callback, so reception
     never waits for the GIL (a busy Python thread would delay a callback by up to 5 ms)."""
 
-    def __init__(self, subscriber, type_: type) -> None:
+    invalid = 0  # Zenoh has no sample without data
+
+    def __init__(self, subscriber) -> None:
         self._sub = subscriber
-        self._type = type_
         self.count = 0
 
-    def take(self) -> Any | None:
+    def take(self) -> bytes | None:
         last = None
         while True:
             s = self._sub.try_recv()
@@ -149,7 +245,23 @@ class _ZenohLatest:
                 break
             last = s
             self.count += 1
-        return None if last is None else self._type.deserialize(last.payload.to_bytes())
+        return None if last is None else last.payload.to_bytes()
+
+
+class _ZenohLatest:
+    def __init__(self, raw: _ZenohLatestBytes, type_: type) -> None:
+        self._raw = raw
+        self._type = type_
+
+    @property
+    def count(self) -> int:
+        return self._raw.count
+
+    invalid = 0
+
+    def take(self) -> Any | None:
+        data = self._raw.take()
+        return None if data is None else self._type.deserialize(data)
 
 
 class ZenohTransport:
@@ -166,20 +278,33 @@ class ZenohTransport:
         self._decl: list = []
 
     def publisher(self, topic: str, type_: type) -> Callable[[Any], None]:
+        pub = self._declare_publisher(topic)
+        return lambda msg: pub.put(msg.serialize())
+
+    def publisher_bytes(self, topic: str, type_: type) -> Callable[[bytes | memoryview], None]:
+        # put takes bytes or bytearray, not a memoryview: bytes() copies a codec's view once (and is free
+        # on a bytes object); zenoh then owns its payload, so the codec may reuse its buffer at once
+        pub = self._declare_publisher(topic)
+        return lambda data: pub.put(bytes(data))
+
+    def _declare_publisher(self, topic: str):
         import zenoh
 
         pub = self._session.declare_publisher(topic, congestion_control=zenoh.CongestionControl.DROP,
                                               express=True)
         self._decl.append(pub)
-        return lambda msg: pub.put(msg.serialize())
+        return pub
 
     def subscribe(self, topic: str, type_: type, *, foreign_only: bool = False) -> Latest:
+        return _ZenohLatest(self.subscribe_latest_bytes(topic, type_, foreign_only=foreign_only), type_)
+
+    def subscribe_latest_bytes(self, topic: str, type_: type, *, foreign_only: bool = False) -> LatestBytes:
         import zenoh
 
         origin = zenoh.Locality.REMOTE if foreign_only else zenoh.Locality.ANY
         sub = self._session.declare_subscriber(topic, zenoh.handlers.RingChannel(4), allowed_origin=origin)
         self._decl.append(sub)
-        return _ZenohLatest(sub, type_)
+        return _ZenohLatestBytes(sub)
 
     def put_bytes(self, key: str, payload: bytes) -> None:
         self._session.put(key, payload)

@@ -22,14 +22,23 @@ Two byte layouts exist and both are here:
   / ``lowcmd_from_cdr`` / ``lowstate_to_cdr`` / ``lowstate_from_cdr`` give those bytes, e.g. for a Zenoh
   transport that carries the same bytes as DDS.
 
-Speed: cyclonedds-python's generic (de)serialiser walks the 35 nested structs in Python, about 250 us
-for a LowCmd_ each way here. ``LowCmd_`` and ``LowState_`` therefore override ``serialize`` /
-``deserialize`` (which ``DataWriter.write`` and ``DataReader.take`` call) with one ``struct`` call for
-the common case (XCDR1, little endian) and fall back to the generic machinery otherwise; the tests check
-that both produce identical bytes and objects.
+The hot path: ``LowCmdCodec`` and ``LowStateCodec`` go from records to CDR bytes and back directly,
+CRC included, through preallocated numpy buffers (no Python object per motor, no IDL object at all):
+``LowCmdCodec(n).encode(cmd, mode_machine=..)`` -> the CDR sample to publish,
+``LowStateCodec(n).decode_into(data, state, t)`` fills a preallocated RobotState in place; and the
+other direction of each for the simulated robot. Same bytes and values as the typed constructors (the
+tests hold them to cyclonedds' generic serialiser on random messages). The transports carry such bytes
+(``publisher_bytes``, ``subscribe_latest_bytes``); the IDL types remain for the tests, tools and the
+interop with Unitree's SDK.
+
+Speed of the object path: cyclonedds-python's generic (de)serialiser walks the 35 nested structs in
+Python, about 250 us for a LowCmd_ each way here. ``LowCmd_`` and ``LowState_`` therefore override
+``serialize`` / ``deserialize`` (which ``DataWriter.write`` and ``DataReader.take`` call) with one
+``struct`` call for the common case (XCDR1, little endian) and fall back to the generic machinery
+otherwise; the tests check that both produce identical bytes and objects.
 
 The robot ignores commands whose crc is wrong or whose ``mode_machine`` differs from the one it reports
-in LowState_: read it from LowState_ and pass it to ``make_lowcmd``.
+in LowState_: read it from LowState_ and pass it to ``make_lowcmd`` / ``LowCmdCodec.encode``.
 """
 
 # no "from __future__ import annotations": cyclonedds resolves the field annotations at run time
@@ -37,14 +46,16 @@ import math
 import struct
 import sys
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cyclonedds.idl as idl
 import cyclonedds.idl.annotations as annotate
 import cyclonedds.idl.types as types
 import numpy as np
 from cyclonedds.idl._support import Endianness
+from cyclonedds.internal import InvalidSample
 
-from bridges.crc import crc32_words
+from bridges.crc import crc32_words, crc32_words_be
 from gvhc_runtime.errors import BridgeError, ConfigError
 from gvhc_runtime.records import REMOTE_BYTES, JointCommand, RobotState
 
@@ -302,12 +313,16 @@ def lowstate_crc(msg: LowState_) -> int:
     return crc32_words(memoryview(lowstate_bytes(msg))[: LOWSTATE_SIZE - 4])
 
 
-def crc_ok(msg: LowCmd_ | LowState_) -> bool:
-    """True when the message's crc field matches its content."""
+def crc_ok(msg: LowCmd_ | LowState_ | InvalidSample) -> bool:
+    """True when the message's crc field matches its content. False for a DDS ``InvalidSample`` (a
+    notice that the sender's writer went away: no message, so no valid crc; transports filter them out,
+    but a caller reading DDS samples itself must not crash on one)."""
     if isinstance(msg, LowCmd_):
         return msg.crc == lowcmd_crc(msg)
     if isinstance(msg, LowState_):
         return msg.crc == lowstate_crc(msg)
+    if isinstance(msg, InvalidSample):
+        return False
     raise TypeError(f"crc_ok: expected LowCmd_ or LowState_, got {type(msg).__name__}")
 
 
@@ -479,3 +494,373 @@ def make_lowstate(
     w.view(np.uint8)[_LS_REMOTE * 4 : _LS_REMOTE * 4 + REMOTE_BYTES] = np.frombuffer(remote, np.uint8)
     w[-1] = crc32_words(w[:-1])
     return _lowstate_from_flat(_LOWSTATE_C.unpack(w.tobytes()))
+
+
+# ------------------------------------------------------------------------------------------------
+# Codecs: CDR bytes <-> numpy, with the CRC, and no Python object per motor (the runtime's hot path).
+#
+# Each CDR sample (4-byte header + body) is exactly as long as its C layout (1004 / 2092 bytes), and from
+# motor 0's q on the two hold the same bytes at the same offsets: the header's 4 bytes make up for the
+# 4 padding bytes the C layout has before motor 0 and CDR has not. A codec keeps one buffer per direction
+# and views it as little-endian u32 words; the C-layout words the CRC covers are those words with a fixed
+# shift at the start (LowCmd_: words 0-1, LowState_: words 0-18) and a plain copy for the rest.
+
+_LC_CDR_WORDS = 251  # 0 header; 1 mode_pr | mode_machine << 8 | motor 0's mode << 16; motors from 1; crc 250
+_LC_MOT = slice(1, 1 + _CMD_W * N_SLOTS)  # motor i: words 1 + 7 i .. 7 + 7 i (mode, q, dq, tau, kp, kd, reserve)
+# each motor's mode byte: motor 0's follows mode_machine directly (CDR has no padding there)
+_LC_MODE_BYTE = np.array([6] + [4 + 28 * i for i in range(1, N_SLOTS)])
+
+_LS_CDR_WORDS = 523  # 0 header; 1-2 version; 3 mode_pr | mode_machine << 8; 4 tick; 5-17 IMU floats;
+#                      18 IMU temperature | motor 0's mode << 16; motors from 18; remote 508-517; crc 522
+_LS_QUAT, _LS_GYRO, _LS_ACC, _LS_RPY = slice(5, 9), slice(9, 12), slice(12, 15), slice(15, 18)
+_LS_QUAT_TO_ACC = slice(5, 15)
+_LS_MOT = slice(_LS_M0, _LS_REMOTE)  # motor i: words 18 + 14 i .. 31 + 14 i, same as the C layout
+_LS_MODE_BYTE = np.array([74] + [72 + 56 * i for i in range(1, N_SLOTS)])
+_LS_IMU_TEMP_I16 = 36  # the IMU's int16 temperature: bytes 72-73
+_LS_REMOTE_BYTES = slice(4 * _LS_REMOTE, 4 * _LS_REMOTE + REMOTE_BYTES)
+
+
+def _pad_mask(words: int, partial: dict[int, int], mode_words: slice) -> np.ndarray:
+    """(words,) <u4: all ones, except 0 over the padding bytes of the CDR sample (pads are no data)."""
+    m = np.full(words, 0xFFFFFFFF, dtype="<u4")
+    for i, v in partial.items():
+        m[i] = v
+    m[mode_words] = 0xFF  # a u8 mode followed by 3 padding bytes
+    return m
+
+
+# LowCmd_: byte 7 (after motor 0's mode), the 3 bytes after every other motor's mode
+_LC_PADS = _pad_mask(_LC_CDR_WORDS, {1: 0x00FFFFFF}, slice(1 + _CMD_W, _LC_MOT.stop, _CMD_W))
+# LowState_: 2 bytes after mode_machine, byte 75 (after motor 0's mode), 3 after every other motor's mode
+_LS_PADS = _pad_mask(_LS_CDR_WORDS, {3: 0x0000FFFF, 18: 0x00FFFFFF}, slice(_LS_M0 + _LS_MW, _LS_REMOTE, _LS_MW))
+
+
+class _Sample:
+    """One CDR sample buffer (header set, pads zero) and its views, plus the C-layout words its CRC
+    covers: u8, w (<u4 words), f (<f4 words), mv (a memoryview of the whole sample), crc_in (>u4)."""
+
+    __slots__ = ("u8", "w", "f", "mv", "crc_in")
+
+    def __init__(self, words: int) -> None:
+        self.u8 = np.zeros(4 * words, dtype=np.uint8)
+        self.u8[:4] = np.frombuffer(_CDR_LE_HEADER, dtype=np.uint8)
+        self.w = self.u8.view("<u4")
+        self.f = self.u8.view("<f4")
+        self.mv = memoryview(self.u8)
+        self.crc_in = np.zeros(words - 1, dtype=">u4")  # big-endian: filling it is the CRC's byte swap
+
+    def load(self, data: bytes | bytearray | memoryview, typ: type, pads: np.ndarray) -> None:
+        """Copy a received sample in (XCDR1 little endian; anything else goes through typ's generic
+        reader once) and zero its padding, which the C layout the CRC covers packs as zeros."""
+        size = self.u8.shape[0]
+        if len(data) < size or data[0] != 0 or data[1] != 1:
+            data = _to_xcdr1_le(data, typ, size)
+        self.mv[:] = data if len(data) == size else memoryview(data)[:size]
+        np.bitwise_and(self.w, pads, out=self.w)
+
+
+def _to_xcdr1_le(data, typ: type, size: int) -> bytes:
+    """A sample in another valid CDR encoding (big endian, XCDR2) as XCDR1 little endian (slow path)."""
+    if len(data) < 4:
+        raise BridgeError(f"{typ.__name__} sample: {len(data)} bytes, no CDR header")
+    try:
+        msg = typ.__idl__.deserialize(bytes(data))  # cyclonedds' generic reader: reads the header
+    except Exception as e:  # a truncated or foreign sample: cyclonedds raises struct.error, IndexError, ...
+        raise BridgeError(f"{typ.__name__} sample of {len(data)} bytes (header {bytes(data[:4]).hex()}) "
+                          f"does not decode: {e}") from None
+    out = lowcmd_to_cdr(msg) if typ is LowCmd_ else lowstate_to_cdr(msg)
+    assert len(out) == size
+    return out
+
+
+def _lowcmd_crc(s: _Sample, w1: int) -> int:
+    """The CRC of the LowCmd_ sample in s (w1: its word 1, padding zero) over its C layout: mode_pr,
+    mode_machine, 2 pad; motor 0's mode, 3 pad; from motor 0's q on the CDR words as they are."""
+    c = s.crc_in
+    c[0] = w1 & 0xFFFF
+    c[1] = w1 >> 16
+    c[2:] = s.w[2:-1]
+    return crc32_words_be(c)
+
+
+def _lowstate_crc(s: _Sample) -> int:
+    """The CRC of the LowState_ sample in s (padding zero) over its C layout: the CDR words one word
+    earlier up to the IMU's int16 temperature, which the C layout pads to a word before motor 0's mode;
+    from motor 0's q on the CDR words as they are."""
+    c, w = s.crc_in, s.w
+    c[:17] = w[1:18]
+    w18 = int(w[18])
+    c[17] = w18 & 0xFFFF
+    c[18] = w18 >> 16
+    c[19:] = w[19:-1]
+    return crc32_words_be(c)
+
+
+class LowCmdInfo(NamedTuple):
+    """What LowCmdCodec.decode_into read besides the command.
+
+    crc_ok: the crc matched (None: not checked); on False the command was left untouched.
+    modes: (n,) uint8, each motor's mode (0 = off): the codec's array, valid until its next decode."""
+
+    crc_ok: bool | None
+    mode_machine: int
+    mode_pr: int
+    modes: np.ndarray
+
+
+class LowStateInfo(NamedTuple):
+    """What LowStateCodec.decode_into read besides the state. crc_ok: the crc matched (None: not
+    checked); on False the state was left untouched."""
+
+    crc_ok: bool | None
+    mode_machine: int
+    mode_pr: int
+    tick: int
+
+
+def _u8(v: int, name: str, where: str) -> int:
+    if not 0 <= v <= 255:
+        raise ConfigError(f"{where}: {name} must be 0..255 (uint8), got {v}")
+    return int(v)
+
+
+def _need_n(cmd_or_state_n: int, n: int, where: str) -> None:
+    if cmd_or_state_n != n:
+        raise ConfigError(f"{where}: built for {n} motors, got {cmd_or_state_n}")
+
+
+class LowCmdCodec:
+    """JointCommand <-> the LowCmd_ CDR sample (XCDR1 little endian, 1004 bytes, crc included) for the
+    first n motor slots, through preallocated buffers: the same bytes as ``make_lowcmd(...).serialize()``.
+
+    ``encode`` returns a memoryview of the codec's send buffer: it stays valid until the next ``encode``
+    and the codec owns it. A transport's ``publisher_bytes`` copies it before returning (DDS write, Zenoh
+    put), so hand it straight over; keep ``bytes(view)`` to hold on to it. ``decode_into`` copies a
+    received sample into the codec's receive buffer and fills the caller's command: it keeps neither.
+
+    enabled: (n,) bool, the motors ``encode`` switches on when it is given no mask of its own (default:
+    all n). A fixed mask given here is written once, not at every encode.
+    """
+
+    def __init__(self, n: int, enabled: np.ndarray | None = None) -> None:
+        _check_n(n, "LowCmdCodec")
+        self.n = n
+        self._tx, self._rx = _Sample(_LC_CDR_WORDS), _Sample(_LC_CDR_WORDS)
+        # (n, 5) float32 views of q, dq, tau, kp, kd in the motor slots
+        self._tx_cmd = self._tx.f[_LC_MOT].reshape(N_SLOTS, _CMD_W)[:n, 1:6]
+        self._rx_cmd = self._rx.f[_LC_MOT].reshape(N_SLOTS, _CMD_W)[:n, 1:6]
+        self._mode_byte = _LC_MODE_BYTE[:n].copy()
+        self._modes = np.zeros(n, dtype=np.uint8)
+        self._off = np.zeros(n, dtype=bool)
+        self._default_on = np.ones(n, dtype=bool) if enabled is None else self._mask(enabled).copy()
+        self._tx.u8[self._mode_byte] = self._default_on
+        self._tx_default = True  # the send buffer's modes are those of the default mask
+
+    def _mask(self, enabled: np.ndarray) -> np.ndarray:
+        if enabled.shape != (self.n,):
+            raise ConfigError(f"LowCmdCodec: enabled has shape {enabled.shape}, expected ({self.n},)")
+        return enabled if enabled.dtype == bool else enabled.astype(bool)
+
+    def encode(self, cmd: JointCommand, *, mode_machine: int, enabled: np.ndarray | None = None,
+               mode_pr: int = 0) -> memoryview:
+        """The CDR sample of cmd with its crc set; semantics of ``make_lowcmd`` (enabled: (n,) bool,
+        which motors get mode 1, default the codec's mask; slots n..34 are off and zero; values rounded
+        to float32; non-finite values are not filtered: that is the safety layer's job)."""
+        n, tx = self.n, self._tx
+        mm = _u8(mode_machine, "mode_machine", "LowCmdCodec.encode")
+        mp = _u8(mode_pr, "mode_pr", "LowCmdCodec.encode")
+        on = None if enabled is None else self._mask(enabled)
+        p = _packed_rows(cmd, n)
+        if p is not None:
+            np.copyto(self._tx_cmd, p.T)
+        else:
+            for k, a in enumerate(_command_fields(cmd, n)):
+                self._tx_cmd[:, k] = a
+        if on is not None:
+            tx.u8[self._mode_byte] = on
+            self._tx_default = False
+        elif not self._tx_default:
+            tx.u8[self._mode_byte] = self._default_on
+            self._tx_default = True
+        w1 = mp | mm << 8 | int(tx.u8[6]) << 16
+        tx.w[1] = w1
+        tx.w[-1] = _lowcmd_crc(tx, w1)
+        return tx.mv
+
+    def decode_into(self, data: bytes | bytearray | memoryview, out: JointCommand, *,
+                    check_crc: bool = True) -> LowCmdInfo:
+        """A received LowCmd_ sample -> out (n motors, float64), as ``lowcmd_to_command``: a motor with mode
+        0 comes back limp (kp, kd, tau 0; q and dq as sent). With check_crc and a wrong crc, out is left
+        as it was. Raises BridgeError on a sample that is no LowCmd_."""
+        n, rx = self.n, self._rx
+        _need_n(out.n, n, "LowCmdCodec.decode_into")
+        rx.load(data, LowCmd_, _LC_PADS)
+        w1 = int(rx.w[1])
+        np.take(rx.u8, self._mode_byte, out=self._modes)
+        ok = None
+        if check_crc:
+            ok = _lowcmd_crc(rx, w1) == int(rx.w[-1])
+            if not ok:
+                return LowCmdInfo(False, (w1 >> 8) & 0xFF, w1 & 0xFF, self._modes)
+        np.equal(self._modes, 0, out=self._off)
+        p = _packed_rows(out, n)
+        if p is not None:
+            np.copyto(p, self._rx_cmd.T)
+            np.copyto(p[2:5], 0.0, where=self._off)
+        else:
+            fields = _command_fields(out, n)
+            for k, a in enumerate(fields):
+                np.copyto(a, self._rx_cmd[:, k])
+            for a in fields[2:]:
+                np.copyto(a, 0.0, where=self._off)
+        return LowCmdInfo(ok, (w1 >> 8) & 0xFF, w1 & 0xFF, self._modes)
+
+
+def _packed_rows(cmd: JointCommand, n: int) -> np.ndarray | None:
+    """cmd.packed, (5, n), when cmd's five arrays are still views of its buffer (one numpy call then copies
+    them all); None when it has none, or when a field was replaced by another array since (its values
+    are in that array, not in packed)."""
+    p = cmd.packed
+    if p is None or p.shape != (5, n):
+        return None
+    owner = p if p.base is None else p.base  # a view's base is the array that owns the memory
+    if cmd.q.base is owner and cmd.dq.base is owner and cmd.tau.base is owner and cmd.kp.base is owner \
+            and cmd.kd.base is owner:  # fmt: skip
+        return p
+    return None
+
+
+def _command_fields(cmd: JointCommand, n: int) -> tuple[np.ndarray, ...]:
+    fields = (cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd)
+    if any(a.shape != (n,) for a in fields):
+        raise ConfigError(f"JointCommand arrays must all be ({n},): q {cmd.q.shape}, dq {cmd.dq.shape}, "
+                          f"tau {cmd.tau.shape}, kp {cmd.kp.shape}, kd {cmd.kd.shape}")
+    return fields
+
+
+class LowStateCodec:
+    """RobotState <-> the LowState_ CDR sample (XCDR1 little endian, 2092 bytes, crc included) for the
+    first n motor slots, through preallocated buffers: the same bytes as ``make_lowstate(...).serialize()``
+    and the same values as ``lowstate_to_state``. Buffer ownership as in LowCmdCodec: ``encode``'s
+    memoryview is valid until the next ``encode``; ``decode_into`` keeps nothing of ``data``.
+    """
+
+    def __init__(self, n: int) -> None:
+        _check_n(n, "LowStateCodec")
+        self.n = n
+        self._tx, self._rx = _Sample(_LS_CDR_WORDS), _Sample(_LS_CDR_WORDS)
+        self._tx_mot = self._tx.w[_LS_MOT].reshape(N_SLOTS, _LS_MW)[:n]  # (n, 14) u32 words of each motor
+        self._rx_mot = self._rx.w[_LS_MOT].reshape(N_SLOTS, _LS_MW)[:n]
+        self._tx_motf, self._rx_motf = self._tx_mot.view("<f4"), self._rx_mot.view("<f4")
+        self._tx_temp = self._tx_mot.view("<i2")[:, 10:12]  # (n, 2) the two int16 temperatures (word 5)
+        self._rx_temp = self._rx_mot.view("<i2")[:, 10:12]
+        self._tx_i16 = self._tx.u8.view("<i2")
+        self._mode_byte = _LS_MODE_BYTE[:n].copy()
+        self._temp = np.zeros(n)  # scratch: temperatures rounded and clipped before the int16 cast
+        self._nan = np.zeros(n, dtype=bool)
+        self._own: tuple[np.ndarray, ...] = ()  # the arrays of the last new_state(), see decode_into
+        self._own_joints = self._own_imu = np.zeros(0)
+
+    def encode(self, state: RobotState, *, mode_machine: int, tick: int, mode_pr: int = 0,
+               version: tuple[int, int] = (0, 0), imu_temperature: int = 0,
+               motor_mode: np.ndarray | None = None) -> memoryview:
+        """The CDR sample of state with its crc set; semantics of ``make_lowstate`` (rpy from the
+        quaternion; both int16 temperatures from motor_temp, rounded, NaN 0, 0 when absent; motorstate
+        from motor_fault; mode from motor_mode, default 0; the 40 remote bytes; ddq, vol, sensor 0)."""
+        n, tx, mot = self.n, self._tx, self._tx_mot
+        _need_n(state.n, n, "LowStateCodec.encode")
+        mm = _u8(mode_machine, "mode_machine", "LowStateCodec.encode")
+        mp = _u8(mode_pr, "mode_pr", "LowStateCodec.encode")
+        if not 0 <= tick <= 0xFFFFFFFF:
+            raise BridgeError(f"LowStateCodec.encode: tick must fit uint32, got {tick}")
+        if not -32768 <= imu_temperature <= 32767:
+            raise BridgeError(f"LowStateCodec.encode: imu_temperature must fit int16, got {imu_temperature}")
+        remote = state.remote
+        if len(remote) != REMOTE_BYTES:
+            raise BridgeError(f"LowStateCodec.encode: RobotState.remote must be {REMOTE_BYTES} bytes, "
+                              f"got {len(remote)}")
+        w, f = tx.w, tx.f
+        w[1], w[2] = int(version[0]), int(version[1])
+        w[3] = mp | mm << 8
+        w[4] = int(tick)
+        quat = np.asarray(state.quat_wxyz, dtype=np.float64)
+        f[_LS_QUAT] = quat
+        f[_LS_GYRO] = state.gyro
+        f[_LS_ACC] = state.acc
+        f[_LS_RPY] = quat_to_rpy(*quat.tolist())
+        self._tx_i16[_LS_IMU_TEMP_I16] = imu_temperature
+        tx.u8[self._mode_byte] = 0 if motor_mode is None else motor_mode
+        mf = self._tx_motf
+        mf[:, 1] = state.q
+        mf[:, 2] = state.dq
+        mf[:, 4] = state.tau_est
+        if state.motor_temp is None:
+            self._tx_temp[:] = 0
+        else:
+            t = self._temp
+            np.rint(state.motor_temp, out=t)
+            np.maximum(t, -32768.0, out=t)  # np.clip would cost three times these two
+            np.minimum(t, 32767.0, out=t)
+            np.copyto(t, 0.0, where=np.isnan(t, out=self._nan))
+            self._tx_temp[:] = t[:, None]
+        if state.motor_fault is None:
+            mot[:, 9] = 0
+        else:
+            np.copyto(mot[:, 9], state.motor_fault, casting="unsafe")  # fault bits: u32 on the wire
+        tx.mv[_LS_REMOTE_BYTES] = remote
+        w[-1] = _lowstate_crc(tx)
+        return tx.mv
+
+    def new_state(self) -> RobotState:
+        """A RobotState with every array decode_into fills (motor_temp and motor_fault included), laid
+        out so that decode_into fills it with fewer numpy calls: q, dq, tau_est are rows of one (4, n)
+        array (in the wire's order q, dq, ddq, tau_est) and quat_wxyz, gyro, acc parts of one (10,) array.
+        That holds for the state the latest new_state() returned, while its arrays are not replaced."""
+        n = self.n
+        joints, imu = np.zeros((4, n)), np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 9.81])
+        s = RobotState(t=0.0, tick=0, q=joints[0], dq=joints[1], tau_est=joints[3], quat_wxyz=imu[0:4],
+                       gyro=imu[4:7], acc=imu[7:10], motor_temp=np.zeros(n), motor_fault=np.zeros(n, dtype=np.int64))
+        self._own = (s.q, s.dq, s.tau_est, s.quat_wxyz, s.gyro, s.acc)
+        self._own_joints, self._own_imu = joints, imu
+        return s
+
+    def decode_into(self, data: bytes | bytearray | memoryview, out: RobotState, t: float, *,
+                    check_crc: bool = True) -> LowStateInfo:
+        """A received LowState_ sample -> out, in place (q, dq, tau_est, quat_wxyz, gyro, acc, motor_temp,
+        motor_fault arrays filled; remote, tick, t set), as ``lowstate_to_state``: float64, motor_temp the
+        larger of the two int16 temperatures, motor_fault the motorstate bits. motor_temp / motor_fault
+        are allocated once when out has none. With check_crc and a wrong crc, out is left as it was.
+        Raises BridgeError on a sample that is no LowState_."""
+        n, rx = self.n, self._rx
+        _need_n(out.n, n, "LowStateCodec.decode_into")
+        rx.load(data, LowState_, _LS_PADS)
+        w = rx.w
+        w3, tick = int(w[3]), int(w[4])
+        ok = None
+        if check_crc:
+            ok = _lowstate_crc(rx) == int(w[-1])
+            if not ok:
+                return LowStateInfo(False, (w3 >> 8) & 0xFF, w3 & 0xFF, tick)
+        f, mf = rx.f, self._rx_motf
+        own = self._own
+        if own and out.q is own[0] and out.dq is own[1] and out.tau_est is own[2] and out.quat_wxyz is own[3] \
+                and out.gyro is own[4] and out.acc is own[5]:  # fmt: skip
+            np.copyto(self._own_joints, mf[:, 1:5].T)  # q, dq, ddq, tau_est in one call
+            np.copyto(self._own_imu, f[_LS_QUAT_TO_ACC])  # quaternion, gyroscope, accelerometer
+        else:
+            np.copyto(out.q, mf[:, 1])
+            np.copyto(out.dq, mf[:, 2])
+            np.copyto(out.tau_est, mf[:, 4])
+            np.copyto(out.quat_wxyz, f[_LS_QUAT])
+            np.copyto(out.gyro, f[_LS_GYRO])
+            np.copyto(out.acc, f[_LS_ACC])
+        if out.motor_temp is None:
+            out.motor_temp = np.zeros(n)
+        if out.motor_fault is None:
+            out.motor_fault = np.zeros(n, dtype=np.int64)
+        np.maximum(self._rx_temp[:, 0], self._rx_temp[:, 1], out=out.motor_temp)
+        np.copyto(out.motor_fault, self._rx_mot[:, 9])
+        out.remote = rx.mv[_LS_REMOTE_BYTES].tobytes()
+        out.tick = tick
+        out.t = float(t)
+        return LowStateInfo(ok, (w3 >> 8) & 0xFF, w3 & 0xFF, tick)

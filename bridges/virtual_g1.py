@@ -4,6 +4,8 @@ Subscribes ``rt/lowcmd`` and publishes ``rt/lowstate`` at 500 Hz in real time (t
 remote bytes). Applies per-motor PD from the last valid command for enabled motors; drops commands with
 a bad CRC or the wrong ``mode_machine`` and counts them; goes to zero torque when commands stop for
 longer than a timeout, as the robot does. The remote can be scripted or (over Zenoh) sent on a key.
+Commands and states go between the transport's bytes and numpy through the codecs of
+``bridges.unitree_hg`` (no IDL object per tick).
 """
 
 from __future__ import annotations
@@ -18,12 +20,11 @@ from pathlib import Path
 from bridges.mujoco_bridge import MujocoBridge
 from bridges.mujoco_model import SimOptions
 from bridges.remote import BUTTONS, RemoteState, encode_remote
-from bridges.sim_messages import KEY_REMOTE, TOPIC_GROUND_TRUTH, GroundTruth_
+from bridges.sim_messages import KEY_REMOTE, TOPIC_GROUND_TRUTH, GroundTruth_, ground_truth_to_cdr
 from bridges.transport import Transport, ZenohTransport
-from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowState_, crc_ok, lowcmd_to_command, \
-    make_lowstate  # fmt: skip
+from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec
 from gvhc_runtime.clock import WallClock
-from gvhc_runtime.errors import ConfigError
+from gvhc_runtime.errors import BridgeError, ConfigError
 from gvhc_runtime.records import JointCommand
 from gvhc_runtime.robot_config import RobotConfig
 
@@ -87,8 +88,9 @@ class VirtualG1Stats:
     ticks: int = 0
     commands_received: int = 0
     commands_applied: int = 0
-    dropped_bad_crc: int = 0
+    dropped_bad_crc: int = 0  # wrong crc, or not a LowCmd_ at all
     dropped_mode_machine: int = 0
+    invalid_samples: int = 0  # DDS samples without data (a commanding writer went away): skipped
     timeouts: int = 0
     zero_torque: bool = True
     last_command_t: float | None = None
@@ -116,9 +118,14 @@ class VirtualG1:
         self.status_path = status_path
         self.stats = VirtualG1Stats()
         self._tr = transport
-        self._pub_state = transport.publisher(TOPIC_LOWSTATE, LowState_)
-        self._pub_gt = transport.publisher(TOPIC_GROUND_TRUTH, GroundTruth_)
-        self._cmd = transport.subscribe(TOPIC_LOWCMD, LowCmd_)
+        self._pub_state = transport.publisher_bytes(TOPIC_LOWSTATE, LowState_)
+        self._pub_gt = transport.publisher_bytes(TOPIC_GROUND_TRUTH, GroundTruth_)
+        self._cmd = transport.subscribe_latest_bytes(TOPIC_LOWCMD, LowCmd_)
+        self._cmd_codec = LowCmdCodec(robot.n)
+        self._state_codec = LowStateCodec(robot.n)
+        # the last command received, decoded in place; the sim's write copies it, so a command dropped
+        # after decoding (wrong mode_machine) never reaches the motors
+        self._rx_cmd = JointCommand.zero_torque(robot.n)
         if isinstance(transport, ZenohTransport):
             transport.subscribe_bytes(KEY_REMOTE, self._on_remote)
         self._limp = JointCommand.zero_torque(robot.n)
@@ -138,18 +145,22 @@ class VirtualG1:
         self._stop = True
 
     def _take_command(self, t: float) -> None:
-        msg = self._cmd.take()
+        data = self._cmd.take()
         st = self.stats
-        if msg is None:
+        if data is None:
             return
         st.commands_received += 1
-        if not crc_ok(msg):
+        cmd = self._rx_cmd
+        try:
+            info = self._cmd_codec.decode_into(data, cmd)
+        except BridgeError:
+            info = None
+        if info is None or not info.crc_ok:
             st.dropped_bad_crc += 1
             return
-        if msg.mode_machine != self.mode_machine:
+        if info.mode_machine != self.mode_machine:
             st.dropped_mode_machine += 1
             return
-        cmd = lowcmd_to_command(msg, self.robot.n)
         self.sim.write(cmd)
         if self.hanging and self._release_at is None and cmd.kp.max() > 0.0:
             self._release_at = t + self.release_after_s
@@ -172,6 +183,7 @@ class VirtualG1:
             st.events.append({"t": t, "event": "zero_torque", "after_s": t - st.last_command_t})
 
     def write_status(self) -> None:
+        self.stats.invalid_samples = self._cmd.invalid
         if self.status_path is not None:
             tmp = self.status_path.with_suffix(".tmp")
             tmp.write_text(json.dumps(asdict(self.stats)))
@@ -208,9 +220,8 @@ class VirtualG1:
                     d.qvel[:6] = 0.0
                 state = self.sim.read()
                 state.remote = self.remote.bytes_at(t)
-                self._pub_state(make_lowstate(state, mode_machine=self.mode_machine, tick=k & 0xFFFFFFFF))
-                gt = self.sim.ground_truth()
-                self._pub_gt(GroundTruth_(k & 0xFFFFFFFF, gt.pos_w.tolist(), gt.quat_wxyz.tolist(), gt.lin_vel_b.tolist()))
+                self._pub_state(self._state_codec.encode(state, mode_machine=self.mode_machine, tick=k & 0xFFFFFFFF))
+                self._pub_gt(ground_truth_to_cdr(k & 0xFFFFFFFF, self.sim.ground_truth()))
                 st.ticks = k + 1
                 st.t = t
                 if t >= next_status:

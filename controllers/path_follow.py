@@ -20,6 +20,7 @@ from typing import Callable
 
 import numpy as np
 
+from controllers.velocity_command import VelocityCommand
 from gvhc_runtime.errors import ConfigError
 from gvhc_runtime.records import BasePose, Mode, RobotState
 
@@ -261,12 +262,15 @@ class FollowRecord:
     hold_dist_max: float = 0.0  # largest distance to the end point after reaching it [m]
 
 
+_STOP = (0.0, 0.0, 0.0)
+
+
 class FollowOperator:
     """An operator input that owns the velocity command (3,) while the mode machine is in RUN, steering it
     along ``path`` from ``pose()`` (the base pose in the path's world, None when there is none). Modes
     stay with the other operators (the remote, a schedule). Outside RUN the command is zero."""
 
-    def __init__(self, path: RootPath, command: np.ndarray, pose: Callable[[], BasePose | None],
+    def __init__(self, path: RootPath, command: VelocityCommand, pose: Callable[[], BasePose | None],
                  cfg: FollowConfig = FollowConfig(), update_dt: float = 0.02) -> None:
         self.path = path
         self.command = command
@@ -281,7 +285,7 @@ class FollowOperator:
 
     def poll(self, t: float, machine, state: RobotState | None = None) -> None:
         if machine.mode != Mode.RUN:
-            self.command[:] = 0.0
+            self.command.set(_STOP, "path follower")
             self._next = -math.inf
             return
         if t < self._next:
@@ -293,7 +297,7 @@ class FollowOperator:
         pose = self._pose()
         if pose is None:
             rec.no_pose += 1
-            self.command[:] = 0.0
+            self.command.set(_STOP, "path follower")
             return
         p = np.asarray(pose.pos_w[:2], dtype=np.float64)
         yaw = float(yaw_of(pose.quat_wxyz))
@@ -305,7 +309,7 @@ class FollowOperator:
         if step.done and not self.done:
             self.done = True
             rec.t_done = t
-        self.command[:] = step.cmd
+        self.command.set(step.cmd, "path follower")
         if self.done:
             rec.hold_dist_max = max(rec.hold_dist_max, float(np.linalg.norm(self.path.xy[-1] - p)))
         rec.t.append(t)

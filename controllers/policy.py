@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.smoothing import RuckigSmoother
+from controllers.velocity_command import VelocityCommand
 from gvhc_runtime.errors import ConfigError
 from gvhc_runtime.observations import ObsContext, ObservationBuilder, quat_yaw, yaw_rotate
 from gvhc_runtime.onnx_policy import OnnxPolicy
@@ -93,8 +94,11 @@ class PolicyController:
         self._q_hold = q[self._other].copy()
         self._q_from = self._q_hold.copy()
         self._engage_ticks = max(1, int(round(engage_s / tick_dt)))
-        self.command = command if command is not None else np.array(cfg.command.default, dtype=np.float64)
-        self._ctx = ObsContext(self.command, np.zeros(cfg.n_action))
+        self.velocity = VelocityCommand(cfg.command.lo, cfg.command.max, cfg.command.max_rate,
+                                        cfg.command.default if command is None else command)
+        self._dt = tick_dt
+        self._ctx = ObsContext(self.velocity.value, np.zeros(cfg.n_action))
+        self._event_info = StepInfo()  # a non-policy tick with something to log
         self._smoother = RuckigSmoother(cfg.n_action, tick_dt, cfg.smoothing) if cfg.smoothing.enabled else None
         self._k = 0
         self._steps = 0
@@ -116,6 +120,11 @@ class PolicyController:
                 )
             self._anchor_quat = self.motion.anchor_quat_wxyz.copy()  # yaw-aligned at each engage
             self._motion_k = 0
+
+    @property
+    def command(self) -> np.ndarray:
+        """(3,) the velocity command the policy sees now (read-only: set it through ``velocity``)."""
+        return self.velocity.value
 
     def reset(self, state: RobotState) -> None:
         self.policy.reset()
@@ -141,12 +150,13 @@ class PolicyController:
             b = min_jerk(self._k / self._engage_ticks)
             self._cmd.q[self._other] = self._q_from + b * (self._q_hold - self._q_from)
         self._k += 1
+        self.velocity.advance(self._dt)
         info = NO_STEP_INFO
         if ran:
             # set again only once the call succeeds: a step that raises must not log the previous one's
             self.last_obs = self.last_action = self.last_recurrent = None
             self._steps += 1
-            self._ctx.command = self.command
+            self._ctx.command = self.velocity.value
             self._ctx.phase_time = self._steps * self.cfg.policy_dt
             time_step = 0
             if self.motion is not None:
@@ -171,7 +181,22 @@ class PolicyController:
         if self._smoother:
             self._cmd.q[self._ids] = self._smoother.step()
         out.assign(self._cmd)
+        if self.velocity.refused:
+            info = self._refusal(info)
         return info
+
+    def _refusal(self, info: StepInfo) -> StepInfo:
+        """Log the refused velocity commands as a safety event (this tick's own event, if any, goes first)."""
+        refused = self.velocity.take_refusals()
+        if info.event is not None:
+            self.velocity.refused = refused  # next tick
+            return info
+        out = info if info.policy_ran else self._event_info
+        out.event = ("safety", {"level": "CLAMPED", "code": "velocity_command_refused",
+                                "message": f"{len(refused)} non-finite velocity command(s) refused, first from "
+                                           f"{refused[0]['source']}: {refused[0]['command']}; the last finite one "
+                                           f"stays", "joints": [], "values": {"refused": float(len(refused))}})
+        return out
 
     def _set_motion_frame(self, f: int) -> None:
         m, ctx = self.motion, self._ctx

@@ -94,10 +94,17 @@ class HoldConfig(_Strict):
 
 
 class CommandConfig(_Strict):
-    """Velocity command limits (vx, vy, wz); stick input is scaled by these."""
+    """Velocity command range (vx, vy, wz): [min, max] per axis (min defaults to -max); stick input is
+    scaled by max; max_rate [unit/s]: how fast the command the policy sees may change."""
 
     max: list[float] = [1.0, 0.5, 1.0]
+    min: list[float] | None = None
     default: list[float] = [0.0, 0.0, 0.0]
+    max_rate: list[float] = [4.0, 4.0, 8.0]
+
+    @property
+    def lo(self) -> list[float]:
+        return list(self.min) if self.min is not None else [-m for m in self.max]
 
 
 class SmoothingConfig(_Strict):
@@ -152,8 +159,11 @@ class PolicyConfig(_Strict):
             raise ValueError("joint_names: duplicate names")
         if self.hold and set(self.hold.joint_names) & set(self.joint_names):
             raise ValueError("hold.joint_names: a joint cannot be both driven and held")
-        if len(self.command.max) != 3 or len(self.command.default) != 3:
-            raise ValueError("command.max and command.default: expected 3 values (vx, vy, wz)")
+        if len(self.command.max) != 3 or len(self.command.default) != 3 or len(self.command.max_rate) != 3 \
+                or (self.command.min is not None and len(self.command.min) != 3):
+            raise ValueError("command.max, .min, .default and .max_rate: expected 3 values (vx, vy, wz)")
+        if any(lo > hi for lo, hi in zip(self.command.lo, self.command.max)) or min(self.command.max_rate) <= 0:
+            raise ValueError(f"command: min {self.command.lo} above max {self.command.max}, or max_rate <= 0")
         for t in self.observations:
             if t.name in MOTION_TERMS and self.motion is None:
                 raise ValueError(f"observation {t.name}: needs a reference motion (set motion: in the config)")

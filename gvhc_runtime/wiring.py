@@ -71,22 +71,19 @@ class WireOptions:
 
 
 def parse_command(items: list[str] | str | None) -> tuple[float, float, float]:
-    """``["vx=0.5", "wz=0.2"]`` or ``"vx=0.5,wz=0.2"`` -> (vx, vy, wz)."""
-    if not items:
-        return (0.0, 0.0, 0.0)
-    if isinstance(items, str):
-        items = items.split(",")
-    out = {"vx": 0.0, "vy": 0.0, "wz": 0.0}
-    for it in items:
-        for part in it.split(","):
-            key, sep, val = part.strip().partition("=")
-            if not sep or key not in out:
-                raise ConfigError(f"--command {part!r}: expected vx=, vy= or wz= followed by a number")
-            try:
-                out[key] = float(val)
-            except ValueError:
-                raise ConfigError(f"--command {part!r}: {val!r} is not a number") from None
-    return (out["vx"], out["vy"], out["wz"])
+    """``["vx=0.5", "wz=0.2"]`` or ``"vx=0.5,wz=0.2"`` -> (vx, vy, wz) (controllers/velocity_command.py)."""
+    from controllers.velocity_command import parse_command as parse
+
+    return parse(items)
+
+
+def check_command_range(cmd: tuple[float, float, float], policy: PolicyConfig) -> None:
+    """--command must lie inside the policy's own range: a value outside it is an error, not a clamp."""
+    lo, hi = policy.command.lo, policy.command.max
+    for name, v, a, b in zip(("vx", "vy", "wz"), cmd, lo, hi):
+        if not a <= v <= b:
+            raise ConfigError(f"--command {name}={v:g}: outside the policy's range {name} [{a:g}, {b:g}] "
+                              f"({policy.source})")
 
 
 @dataclass(slots=True)
@@ -173,7 +170,7 @@ def _make_follower(opts: RunOptions, bridge, policy: OnnxPolicy | None, policy_c
         raise ConfigError(f"--follow needs the base position: with --bridge {opts.bridge} add --sim-ground-truth "
                           f"(the virtual G1's; a real G1 reports no position)")
     limits = tuple(min(a, b) for a, b in zip(FollowConfig().max_cmd, policy.cfg.command.max))
-    return FollowOperator(load_root_path(opts.follow), policy_ctl.command, bridge.ground_truth,
+    return FollowOperator(load_root_path(opts.follow), policy_ctl.velocity, bridge.ground_truth,
                           FollowConfig(max_cmd=limits), update_dt=policy.cfg.policy_dt)  # type: ignore[arg-type]
 
 
@@ -208,6 +205,7 @@ def build_run(opts: RunOptions) -> Run:
         controllers: dict = {Mode.PASSIVE: PassiveController(robot.n), Mode.DAMP: damp, Mode.ESTOP: damp}
         policy_ctl = None
         if policy is not None:
+            check_command_range(opts.command, policy.cfg)
             policy_ctl = PolicyController(robot, policy, opts.tick_dt, np.array(opts.command, dtype=np.float64))
             first = policy.motion_table.joint_pos[0] if policy.motion_table is not None else None
             q_stand = stand_pose(robot, policy.cfg, first)
@@ -222,7 +220,7 @@ def build_run(opts: RunOptions) -> Run:
             operators.append(ScheduledOperator(schedule))
         elif not observe:
             # with --follow the follower owns the velocity command; the operator only drives the modes
-            command = policy_ctl.command if policy_ctl and follower is None else None
+            command = policy_ctl.velocity if policy_ctl and follower is None else None
             max_cmd = policy.cfg.command.max if policy else [0.0, 0.0, 0.0]
             if opts.operator == "remote":
                 from bridges.remote_operator import RemoteOperator

@@ -38,22 +38,22 @@ def sequence(name: str, run_s: float) -> list[tuple[float, Velocity]]:
 
 
 class CommandScript:
-    """An operator (polled every tick): sets the policy's (3,) command array from the segments.
+    """An operator (polled every tick): sets the policy's velocity command from the segments.
 
     run_at_s: when the schedule enters RUN (policy time 0). ``current`` is what is commanded now."""
 
-    def __init__(self, segments: list[tuple[float, Velocity]], command: np.ndarray, run_at_s: float) -> None:
+    def __init__(self, segments: list[tuple[float, Velocity]], command, run_at_s: float) -> None:
         self._seg = [(run_at_s + t, np.array(v, dtype=np.float64)) for t, v in segments]
         self._cmd = command
         self._next = 0
         self.current = np.zeros(3)
         self.changes: list[float] = [run_at_s]  # run times at which the command changed (tracking settles)
-        self._cmd[:] = 0.0
+        self._cmd.reset()
 
     def poll(self, t: float, machine, state: RobotState | None = None) -> None:
         while self._next < len(self._seg) and self._seg[self._next][0] <= t + 1e-9:
             at, v = self._seg[self._next]
-            self._cmd[:] = v
+            self._cmd.set(v, "scenario")
             self.current = v
             if at not in self.changes:
                 self.changes.append(at)

@@ -271,7 +271,7 @@ def run_scenario(spec: CheckSpec, sc: Scenario) -> ScenarioResult:
         rt = run.runtime
         rt.bridge = FaultyBridge(wrapped, dropouts=[StateDropout(a, b) for a, b in p.drops]) if p.drops else wrapped
         script = CommandScript(sequence(str(v.get("commands", "tour")), sc.duration_s - spec.run_at_s),
-                               run.policy_controller.command, spec.run_at_s)
+                               run.policy_controller.velocity, spec.run_at_s)
         rt.operators.append(script)
         n = int(round(sc.duration_s / spec.tick_dt))
         rec = Recorder(sim, run.robot, n, script, strength, fall_tilt=rt.fall_tilt_rad, fall_height=rt.fall_height_m)

@@ -11,6 +11,7 @@ from gvhc_runtime.records import JointCommand
 from robustness.commands import CommandScript, sequence
 from robustness.perturb import PerturbedBridge, SensorNoise, apply_model_factors, quat_from_rotvec
 from robustness.scenarios import FACTORS, select_factors
+from controllers.velocity_command import VelocityCommand
 
 
 @pytest.fixture()
@@ -115,8 +116,9 @@ def test_overlapping_pushes_add_up(sim):
 def test_command_sequences_and_factor_table():
     tour = sequence("tour", 8.0)
     assert [v for _, v in tour] == [(0.0, 0.0, 1.0), (0.5, 0.0, 0.0), (0.0, 0.0, 0.0), (-0.3, 0.0, 0.0)]
-    cmd = np.zeros(3)
-    script = CommandScript(tour, cmd, run_at_s=2.0)
+    gate = VelocityCommand([-1.0, -0.5, -1.0], [1.0, 0.5, 1.0], [4.0, 4.0, 8.0])
+    cmd = gate.target  # what the script commanded (the policy sees it rate-limited)
+    script = CommandScript(tour, gate, run_at_s=2.0)
     script.poll(1.0, None)
     assert np.all(cmd == 0.0)
     script.poll(2.0, None)

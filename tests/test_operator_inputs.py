@@ -18,8 +18,8 @@ from tests.wire_helpers import POLICY, free_port
 
 def test_keyboard_keys_become_modes_and_velocity():
     run = build_run(RunOptions(policy=POLICY, schedule=""))
-    cmd = run.policy_controller.command
-    kb = KeyboardOperator(cmd, [0.8, 0.5, 1.57], stream=io.StringIO(""))
+    cmd = run.policy_controller.command  # what the policy sees: the keys' command, rate-limited
+    kb = KeyboardOperator(run.policy_controller.velocity, [0.8, 0.5, 1.57], stream=io.StringIO(""))
     run.runtime.operators = [kb]
     try:
         kb.key("s")
@@ -52,7 +52,7 @@ def test_zenoh_keys_drive_a_run():
             peer.put(KEY_VELOCITY, json.dumps({"vx": 0.4, "wz": 9.0}).encode())
             peer.put(KEY_MODE, b"run")
             time.sleep(0.2)
-            run.runtime.run(0.1)
+            run.runtime.run(0.3)  # wz reaches 1.57 at the command's 8 rad/s^2
             assert run.runtime.machine.mode == Mode.RUN
             np.testing.assert_allclose(run.policy_controller.command, [0.4, 0.0, 1.57])  # clipped to the policy's limit
             peer.put(KEY_MODE, b"jump")

@@ -16,6 +16,7 @@ from controllers.path_follow import FollowConfig, FollowOperator, RootPath, clam
     follow_command, load_root_path, path_from_samples, project, smooth, wrap, yaw_of  # fmt: skip
 from gvhc_runtime.errors import ConfigError
 from gvhc_runtime.records import BasePose, Mode
+from controllers.velocity_command import VelocityCommand
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
@@ -164,8 +165,9 @@ class _Machine:
 def test_the_operator_steers_only_in_run_at_its_own_rate_and_reports():
     path = _line(length=1.0, speed=0.5)
     pose = BasePose(np.array([0.0, 0.0, 0.78]))
-    cmd = np.full(3, 9.0)
-    op = FollowOperator(path, cmd, lambda: pose, update_dt=0.02)
+    gate = VelocityCommand([-1.0, -0.5, -1.0], [1.0, 0.5, 1.0], [4.0, 4.0, 8.0], default=(0.9, 0.4, 0.9))
+    cmd = gate.target  # what the follower commanded (the policy sees it rate-limited)
+    op = FollowOperator(path, gate, lambda: pose, update_dt=0.02)
     op.poll(0.0, _Machine(Mode.STAND))
     assert np.all(cmd == 0.0)
     m = _Machine(Mode.RUN)
@@ -176,7 +178,7 @@ def test_the_operator_steers_only_in_run_at_its_own_rate_and_reports():
     s = op.summary()
     assert s["reached_end"] and s["progress"] == pytest.approx(1.0) and s["cross_track_m_max"] < 1e-9
     assert s["time_to_end_s"] > 0 and s["path_length_m"] == pytest.approx(1.0)
-    op_none = FollowOperator(path, cmd, lambda: None)
+    op_none = FollowOperator(path, gate, lambda: None)
     op_none.poll(0.0, m)
     assert op_none.record.no_pose == 1 and np.all(cmd == 0.0)
 
