@@ -121,6 +121,20 @@ def parse_schedule(text: str) -> list[tuple[float, Mode]]:
     return sorted(out, key=lambda x: x[0])
 
 
+def check_schedule(schedule: list[tuple[float, Mode]], initial: Mode = Mode.PASSIVE) -> None:
+    """Every item must be a transition the mode machine honours from the mode the items before it leave it
+    in (DAMP always is; ESTOP is for safety, not for a script): an item that would be ignored is an error."""
+    mode = initial
+    for at, want in schedule:
+        if want == Mode.ESTOP:
+            raise ConfigError(f"--schedule estop@{at:g}: ESTOP is safety's latch, not a scheduled mode; use damp")
+        if want != mode and want != Mode.DAMP and want not in _ALLOWED[mode]:
+            allowed = sorted(m.name.lower() for m in _ALLOWED[mode] | {Mode.DAMP})
+            raise ConfigError(f"--schedule {want.name.lower()}@{at:g}: not reachable from {mode.name} (the mode "
+                              f"at that time); from {mode.name} the machine goes to {', '.join(allowed)}")
+        mode = want
+
+
 class ScheduledOperator:
     """Issues scripted mode requests when their time comes (time since the run started)."""
 

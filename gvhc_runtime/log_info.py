@@ -12,6 +12,7 @@ import numpy as np
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata, Schema
 
+from gvhc_runtime.errors import LogFormatError
 from gvhc_runtime.log_reader import MCAP_MAGIC, ChunkMessages, RecordStream, decode_messages
 from gvhc_runtime.log_writer import RESERVED_METADATA
 
@@ -115,6 +116,8 @@ def format_log_info(path: str | Path) -> str:
     A complete file is described from its summary section (instant even for hours of log); a
     truncated one is read through to its last complete chunk."""
     path = Path(path)
+    if path.is_file() and path.stat().st_size == 0:
+        raise LogFormatError(f"{path}: empty (0 bytes): not a log (the run that was to write it never started it)")
     info = _from_summary_section(path) if path.is_file() else None
     if info is None:
         info = _from_stream(path)
@@ -130,6 +133,8 @@ def format_log_info(path: str | Path) -> str:
             "status:    TRUNCATED (no footer: the writer was killed; "
             f"read up to its last complete chunk{why})"
         )
+    elif not counts.get("/state"):
+        lines.append("status:    complete, but no ticks: the run ended before its first tick")
     else:
         lines.append("status:    complete")
     layout = meta.get("gvhc_log")

@@ -44,11 +44,12 @@ class Safety(Protocol):
     """The safety gate. It works in place on the loop's one command buffer and decides which mode to force."""
 
     def check_timing(self, fresh: bool, late: bool) -> Verdict | None: ...
-    def check_state(self, state: RobotState, timing: Verdict | None = None) -> Decision: ...
+    def check_state(self, state: RobotState, timing: Verdict | None = None, fresh: bool = True) -> Decision: ...
     def filter(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Decision: ...
     def fault(self, state: RobotState, cmd: JointCommand, error: BaseException) -> Decision: ...
     def damp_into(self, state: RobotState | None, out: JointCommand) -> None: ...
     def reset_estop(self) -> None: ...
+    def counters(self) -> dict: ...
 
 
 class Machine(Protocol):
@@ -218,15 +219,16 @@ class Runtime:
         return self._cmd
 
     # -- one tick --------------------------------------------------------------------------------------
-    def tick(self, state: RobotState, t_run: float = 0.0, timing: Verdict | None = None) -> tuple[JointCommand, int]:
+    def tick(self, state: RobotState, t_run: float = 0.0, timing: Verdict | None = None, fresh: bool = True
+             ) -> tuple[JointCommand, int]:
         """Decide and send the command for this state; returns it (the loop's buffer: valid until the next
         tick) and the worst safety level seen.
 
         t_run: seconds since the run started (what operator schedules count in); timing: the watchdog's
-        verdict for this tick, when it fired."""
+        verdict for this tick, when it fired; fresh: the state arrived this tick (not the last one repeated)."""
         m = self.machine
         cmd = self._buffer(state.n)
-        checked = self.safety.check_state(state, timing)
+        checked = self.safety.check_state(state, timing, fresh)
         if checked.force is not None:
             self._force(checked.force, checked.reason, state.t)
         for op in self.operators:
@@ -356,7 +358,7 @@ class Runtime:
             self.stats.first_tick_wall = time.time()
         if fresh or stale is not None:
             self._last_state = state
-            return self.tick(state, t_run, stale)
+            return self.tick(state, t_run, stale, fresh)
         cmd = self._buffer(state.n)
         if self.stats.ticks == 0:  # nothing decided yet: the only safe repeat is damping
             self.safety.damp_into(state, cmd)
@@ -475,6 +477,8 @@ class Runtime:
             "ok": ok,
             "safety_forced": self.safety_forced,
             "alerts": len(self.alerts),
+            "state_stream": {**self.safety.counters(),
+                             "bad_crc": self._last_state.bad_crc if self._last_state is not None else None},
             "safety_events": int(self._tracker.onsets),
             "safety_ticks_by_code": dict(self._tracker.ticks_by_code),
             "tick_compute_us_p50": _pct_us(comp, 50),

@@ -53,6 +53,8 @@ class RobotState:
     motor_temp: np.ndarray | None = None
     motor_fault: np.ndarray | None = None
     base_height_m: float | None = None  # only from a bridge with a height estimate (the G1 has none)
+    mode_machine: int | None = None  # the G1's LowState_.mode_machine (None: a bridge without one)
+    bad_crc: int | None = None  # states the bridge dropped for a bad CRC so far (None: no CRC on this bridge)
     # (2, n) with rows q, dq when q and dq are views of it (a bridge that packs them), so the safety checks
     # handle both in one numpy call; None otherwise
     qdq: np.ndarray | None = None
@@ -87,7 +89,8 @@ class RobotState:
         c = lambda a: None if a is None else a.copy()  # noqa: E731
         return RobotState(self.t, self.tick, self.q.copy(), self.dq.copy(), self.tau_est.copy(),
                           self.quat_wxyz.copy(), self.gyro.copy(), self.acc.copy(), self.remote,
-                          c(self.motor_temp), c(self.motor_fault), self.base_height_m)
+                          c(self.motor_temp), c(self.motor_fault), self.base_height_m, self.mode_machine,
+                          self.bad_crc)
 
 
 @dataclass(slots=True)

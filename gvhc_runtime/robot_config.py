@@ -79,6 +79,11 @@ class SafetyConfig(_Strict):
     max_motor_temp_c: float = 90.0
     watchdog_ticks: Annotated[int, Field(ge=1)] = 3  # ticks without fresh state -> damp
     overrun_streak: Annotated[int, Field(ge=1)] = 10  # consecutive late ticks -> damp
+    # the state stream itself: this many fresh states in a row with the same robot tick -> damp (the robot's
+    # state is not moving on although samples arrive); more than this share of bad-CRC states over the last
+    # 0.5 s -> damp
+    frozen_tick_states: Annotated[int, Field(ge=2)] = 10
+    max_bad_crc_share: Annotated[float, Field(gt=0, le=1)] = 0.1
     self_collision_clearance_m: float = 0.0  # commanded pose closer than this: flagged; damp if it persists
     self_collision_persist: Annotated[int, Field(ge=1)] = 3  # ... for this many consecutive new targets
     self_collision_hard_m: float = -0.08  # commanded pose closer than this -> damp at once, never sent

@@ -176,7 +176,7 @@ def _make_follower(opts: RunOptions, bridge, policy: OnnxPolicy | None, policy_c
 
 def build_run(opts: RunOptions) -> Run:
     from controllers.damping import DampingController, PassiveController
-    from controllers.modes import ModeMachine, ScheduledOperator, parse_schedule
+    from controllers.modes import ModeMachine, ScheduledOperator, check_schedule, parse_schedule
     from controllers.policy import PolicyController, stand_pose
     from controllers.stand import StandController
     from safety.layer import SafetyLayer
@@ -190,6 +190,8 @@ def build_run(opts: RunOptions) -> Run:
         safety_cfg = robot.safety.model_copy(update={"watchdog_ticks": opts.watchdog_ticks})
         robot = robot.model_copy(update={"safety": safety_cfg})
     schedule = parse_schedule(opts.schedule)
+    if opts.operator == "schedule":
+        check_schedule(schedule)
     policy = load_policy(robot, opts.policy, opts.policy_config) if opts.policy else None
     if opts.operator not in ("schedule", "remote", "keyboard", "zenoh"):
         raise ConfigError(f"--operator {opts.operator!r}: expected schedule, remote, keyboard or zenoh")
@@ -249,6 +251,20 @@ def build_run(opts: RunOptions) -> Run:
 
             # first, so the rules after it check the corrected command as a backstop
             rules.insert(0, OsqpFilter(robot, pin_model))
+        # the pre-flight before any output file exists: a refused run leaves no log behind
+        monitors = []
+        if opts.bridge in ("dds", "zenoh"):
+            monitors.append(_foreign_publisher_monitor(bridge))
+            if bridge.publish:
+                import sys
+
+                from gvhc_runtime.preflight import require_preflight
+
+                require_preflight(bridge, robot, need_remote=opts.operator == "remote",
+                                  window_s=(opts.wire or WireOptions()).preflight_s,
+                                  rate_hz=(opts.wire or WireOptions()).preflight_rate_hz,
+                                  realtime=opts.realtime, require_realtime=opts.require_realtime,
+                                  print_fn=lambda m: print(m, file=sys.stderr))
         log = None
         if opts.log is not None:
             from gvhc_runtime.log_writer import McapLogWriter
@@ -278,19 +294,6 @@ def build_run(opts: RunOptions) -> Run:
                             policy.cfg.n_action if policy else 0)
             log = LiveFeed(opts.robot, layout, host, port, tick_dt=opts.tick_dt, inner=log,
                            print_fn=lambda m: print(m, file=sys.stderr, flush=True))
-        monitors = []
-        if opts.bridge in ("dds", "zenoh"):
-            monitors.append(_foreign_publisher_monitor(bridge))
-            if bridge.publish:
-                import sys
-
-                from gvhc_runtime.preflight import require_preflight
-
-                require_preflight(bridge, robot, need_remote=opts.operator == "remote",
-                                  window_s=(opts.wire or WireOptions()).preflight_s,
-                                  rate_hz=(opts.wire or WireOptions()).preflight_rate_hz,
-                                  realtime=opts.realtime, require_realtime=opts.require_realtime,
-                                  print_fn=lambda m: print(m, file=sys.stderr))
         runtime = Runtime(bridge, machine, SafetyLayer(robot, rules), tick_dt=opts.tick_dt, operators=operators,
                           log=log, fall_tilt_rad=robot.safety.max_tilt_rad, status=opts.status,
                           monitors=monitors)

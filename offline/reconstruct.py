@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -170,8 +171,24 @@ def frames_rgb(video: Path) -> np.ndarray:
 
     try:
         return np.stack([f for f in iio.get_reader(video)])  # list() would ask the reader's len(): inf
-    except (OSError, ValueError, RuntimeError) as e:
-        raise ReconstructError(f"{video}: cannot decode the video ({e})") from None
+    except (OSError, ValueError, RuntimeError, IndexError) as e:
+        # ffmpeg's own report is many lines; its last one says what is wrong
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+        why = lines[-1][:200] if lines else type(e).__name__
+        raise ReconstructError(f"{video}: cannot decode the video ({why})") from None
+
+
+def _npz_arrays(path: Path, keys: tuple[str, ...]) -> list[np.ndarray]:
+    """The arrays ``keys`` of an .npz file; a truncated, garbage or incomplete file is one line naming it."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in keys if k not in z.files]
+            if missing:
+                raise ReconstructError(f"{path}: no array {missing[0]!r} (has {', '.join(z.files) or 'none'}; "
+                                       f"expected {', '.join(keys)})")
+            return [z[k] for k in keys]
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise ReconstructError(f"{path}: not a readable .npz file ({type(e).__name__}: {e})") from None
 
 
 class _Inputs:
@@ -181,12 +198,8 @@ class _Inputs:
                 raise ReconstructError(f"{inputs / name}: missing (the files back-ends need {', '.join(INPUTS)})")
         self.dir = inputs
         self.files = [inputs / n for n in INPUTS]
-        geo = np.load(inputs / "geometry.npz")
-        try:
-            self.points, self.valid = geo["points"], geo["valid"]
-            self.masks = np.load(inputs / "masks.npz")["masks"]
-        except KeyError as e:
-            raise ReconstructError(f"{inputs}: geometry.npz needs 'points' and 'valid', masks.npz 'masks' ({e})") from None
+        self.points, self.valid = _npz_arrays(inputs / "geometry.npz", ("points", "valid"))
+        (self.masks,) = _npz_arrays(inputs / "masks.npz", ("masks",))
         T, H, W = self.valid.shape
         if self.points.shape != (T, H, W, 3) or self.masks.shape != (T, H, W):
             raise ReconstructError(f"{inputs}: points {self.points.shape}, valid {self.valid.shape} and masks "
@@ -239,7 +252,7 @@ def reconstruct(inputs: Path, run: Path, opts: ReconstructOptions = ReconstructO
     def do_consistency() -> dict:
         from offline.consistency import check_consistency
 
-        K = np.load(inputs / "intrinsics.npz")["K"]
+        (K,) = _npz_arrays(inputs / "intrinsics.npz", ("K",))
         c = check_consistency(points, static, reg, K, opts.consistency)
         prev = {f: c.frames[i - 1] for i, f in enumerate(c.frames) if i > 0}
         changes = [[prev[f], f] for f in c.changes]

@@ -19,7 +19,7 @@ import numpy as np
 from gvhc_runtime.records import JointCommand, Mode, RobotState
 from gvhc_runtime.robot_config import RobotConfig
 from safety.command_rules import JointLimitClamp, QuickCommandCheck, TargetRateLimit, TorqueClamp, VelocityClamp
-from safety.state_rules import FallDetector, QuickStateCheck, StateSanity, Watchdog
+from safety.state_rules import FallDetector, QuickStateCheck, StateSanity, StreamCheck, Watchdog
 from safety.verdict import CLEAR, Decision, Level, Verdict, decide
 
 
@@ -42,6 +42,7 @@ class SafetyLayer:
         self.sanity = StateSanity(cfg)
         self.fall = FallDetector(cfg)
         self._quick_state = QuickStateCheck(cfg)
+        self.stream = StreamCheck(cfg)
         self.watchdog = Watchdog(cfg.safety.watchdog_ticks, cfg.safety.overrun_streak)
         self._rate = TargetRateLimit(cfg)
         self._torque = TorqueClamp(cfg)
@@ -62,6 +63,10 @@ class SafetyLayer:
     def estopped(self) -> bool:
         return self._estop is not None
 
+    def counters(self) -> dict:
+        """What the state stream looked like, for the run summary."""
+        return {"frozen_tick_states": self.stream.frozen_states, "tick_backwards": self.stream.backwards}
+
     # -- damping --------------------------------------------------------------------------------------
     def damp_into(self, state: RobotState | None, out: JointCommand) -> None:
         """In place: kp 0, kd per motor; q (irrelevant at kp 0) is the measured pose, made finite and
@@ -80,11 +85,15 @@ class SafetyLayer:
         """The watchdog: call once per tick with whether a fresh state arrived and the tick was late."""
         return self.watchdog.update(fresh, late)
 
-    def check_state(self, state: RobotState, timing: Verdict | None = None) -> Decision:
-        """The state's verdicts (with the watchdog's, ``timing``, when it fired) and the mode to force."""
-        if timing is None and self._estop is None and self._quick_state.ok(state):
+    def check_state(self, state: RobotState, timing: Verdict | None = None, fresh: bool = True) -> Decision:
+        """The state's verdicts (with the watchdog's, ``timing``, when it fired) and the mode to force.
+        fresh: the state just arrived (False: the last one, repeated on a tick without a new state)."""
+        stream = self.stream.check(state) if fresh else None
+        if timing is None and stream is None and self._estop is None and self._quick_state.ok(state):
             return CLEAR
         out = [] if timing is None else [timing]
+        if stream is not None:
+            out.append(stream)
         if self._estop is not None:
             out.append(Verdict(Level.ESTOP, "estop", f"e-stop latched: {self._estop}"))
         for v in (self.sanity.check(state), self.fall.check(state)):

@@ -171,6 +171,66 @@ class QuickStateCheck:
         return True
 
 
+class StreamCheck:
+    """The state stream as a stream: the robot's tick must move on and never go back, ``mode_machine``
+    must not change under a running controller, and bad-CRC states must stay rare. Fed fresh states only
+    (a repeated last state on a late tick is not the robot repeating itself).
+
+    A uint32 tick wrapping around (99 days at 500 Hz) is moving on, not going back."""
+
+    WINDOW = 250  # fresh states in the bad-CRC window: 0.5 s at 500 Hz
+
+    def __init__(self, cfg: RobotConfig) -> None:
+        s = cfg.safety
+        self._frozen_max = s.frozen_tick_states
+        self._crc_share = s.max_bad_crc_share
+        self._tick: int | None = None
+        self._same = 0
+        self._mm: int | None = None
+        self._crc0: int | None = None  # bad_crc counter at the start of the window
+        self._n = 0
+        self.frozen_states = 0  # counters for the summary
+        self.backwards = 0
+
+    def check(self, st: RobotState) -> Verdict | None:
+        v = None
+        tick = st.tick
+        if self._tick is not None:
+            if tick == self._tick:
+                self._same += 1
+                self.frozen_states += 1
+                if self._same >= self._frozen_max:
+                    v = Verdict(Level.DAMP, "frozen_tick", f"the robot's tick stayed {tick} over {self._same + 1} "
+                                f"fresh states: its state is not moving on", values={"states": float(self._same + 1)})
+            else:
+                self._same = 0
+                back = (self._tick - tick) % (1 << 32)
+                if 0 < back < (1 << 31):  # tick behind the last one (not a wrap-around)
+                    self.backwards += 1
+                    v = Verdict(Level.DAMP, "tick_backwards", f"the robot's tick went back from {self._tick} to {tick} "
+                                f"(a restarted robot or another publisher)", values={"from": float(self._tick),
+                                                                                     "to": float(tick)})
+        self._tick = tick
+        mm = st.mode_machine
+        if mm is not None:
+            if self._mm is not None and mm != self._mm and v is None:
+                v = Verdict(Level.DAMP, "mode_machine_changed", f"mode_machine changed from {self._mm} to {mm} "
+                            f"while running", values={"from": float(self._mm), "to": float(mm)})
+            self._mm = mm
+        if st.bad_crc is not None:
+            if self._crc0 is None:
+                self._crc0 = st.bad_crc
+            self._n += 1
+            if self._n >= self.WINDOW:
+                bad = st.bad_crc - self._crc0
+                share = bad / (bad + self._n)
+                self._crc0, self._n = st.bad_crc, 0
+                if share > self._crc_share and v is None:
+                    v = Verdict(Level.DAMP, "bad_crc_rate", f"{bad} of the last {bad + self.WINDOW} states had a "
+                                f"bad CRC ({100 * share:.0f} %)", values={"bad": float(bad), "share": share})
+        return v
+
+
 class Watchdog:
     """No fresh state for ``timeout_ticks`` ticks, or ``streak`` consecutive late ticks -> damp."""
 

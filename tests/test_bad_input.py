@@ -73,3 +73,61 @@ def test_yaml_syntax_error_is_one_line_with_its_position(tmp_path):
     bad = tmp_path / "broken.yaml"
     bad.write_text("name: g1\njoints: [1, 2\ngains: {}\n")
     _assert_one_line_error(_gvhc("run", "--robot", str(bad), "--duration", "0.1"), str(bad), "not valid YAML", "line")
+
+
+def _gvhc(*args: str):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+
+
+def _one_line_error(p, *needles: str) -> None:
+    assert p.returncode == 2, (p.returncode, p.stderr)
+    lines = p.stderr.strip().splitlines()
+    errors = [ln for ln in lines if ln.startswith("gvhc: error:")]
+    # one error line (a progress line may precede it), no traceback, no dependency's own report
+    assert "Traceback" not in p.stderr and len(errors) == 1 and len(lines) <= 2, p.stderr
+    for n in needles:
+        assert n in errors[0], errors[0]
+
+
+def test_truncated_garbage_npz_and_an_unreadable_video_are_one_line_errors(tmp_path):
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    T, H, W = 2, 8, 8
+    np.savez(inputs / "geometry.npz", points=np.zeros((T, H, W, 3), np.float32), valid=np.ones((T, H, W), bool))
+    np.savez(inputs / "masks.npz", masks=np.zeros((T, H, W), bool))
+    np.savez(inputs / "intrinsics.npz", K=np.eye(3))
+    (inputs / "video.mp4").write_bytes(b"\x00not a video\x01" * 100)
+    full = (inputs / "geometry.npz").read_bytes()
+    (inputs / "geometry.npz").write_bytes(full[: len(full) // 2])  # a copy cut off half way
+    _one_line_error(_gvhc("reconstruct", str(tmp_path / "run"), "--inputs", str(inputs), "--no-videos"),
+                    "geometry.npz", "not a readable .npz")
+    (inputs / "geometry.npz").write_bytes(b"garbage" * 50)
+    _one_line_error(_gvhc("reconstruct", str(tmp_path / "run"), "--inputs", str(inputs), "--no-videos"),
+                    "geometry.npz", "not a readable .npz")
+    (inputs / "geometry.npz").write_bytes(full)
+    _one_line_error(_gvhc("reconstruct", str(tmp_path / "run"), "--inputs", str(inputs), "--no-videos"),
+                    "video.mp4", "cannot decode the video")
+
+
+def test_logs_that_are_empty_or_hold_no_tick_say_so(tmp_path):
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    _one_line_error(_gvhc("log", "info", str(empty)), "empty (0 bytes)")
+    from gvhc_runtime.log_writer import McapLogWriter
+
+    log = tmp_path / "none.mcap"
+    w = McapLogWriter(log, n_motor=29, n_obs=0, n_action=0, metadata={})
+    w.close({"ticks": 0})
+    p = _gvhc("log", "info", str(log))
+    assert p.returncode == 0 and "no ticks: the run ended before its first tick" in p.stdout, p.stdout
+
+
+def test_a_schedule_item_the_machine_would_ignore_is_an_error():
+    _one_line_error(_gvhc("run", "--lockstep", "--policy", str(ROOT / "policies" / "unitree_rl_gym_g1.onnx"),
+                          "--schedule", "run@0,stand@2", "--duration", "3"),
+                    "--schedule run@0", "not reachable from PASSIVE")
+    _one_line_error(_gvhc("run", "--lockstep", "--schedule", "estop@1", "--duration", "2"), "estop@1")

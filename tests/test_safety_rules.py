@@ -114,3 +114,40 @@ def test_target_rate_limit_ramps_a_jump():
     # first tick: the step limit (0.5 rad); then the torque limit of the motor (88 N m at kp 150) binds
     assert qs[0] == np.float64(d0 + CFG.safety.max_target_step_rad)
     np.testing.assert_allclose(qs[1:], d0 + CFG.effort_limit[0] / kp[0], atol=1e-12)
+
+
+def test_the_state_stream_frozen_backwards_mode_machine_and_crc_rate():
+    from safety.state_rules import StreamCheck
+
+    def st(tick, mm=5, bad=0):
+        s = _state(CFG.q_default.copy(), np.zeros(N))
+        s.tick, s.mode_machine, s.bad_crc = tick, mm, bad
+        return s
+
+    c = StreamCheck(CFG)
+    assert all(c.check(st(k)) is None for k in range(1, 100))
+    codes = [v.code if v else None for v in (c.check(st(99)) for _ in range(CFG.safety.frozen_tick_states))]
+    assert codes[:-1] == [None] * (CFG.safety.frozen_tick_states - 1) and codes[-1] == "frozen_tick"
+    assert c.check(st(50)).code == "tick_backwards" and c.backwards == 1
+    assert c.check(st(51)) is None
+    assert c.check(st(52, mm=6)).code == "mode_machine_changed"
+    assert c.check(st(1000, mm=6)) is None  # a jump forward (lost samples) is not backwards
+    c = StreamCheck(CFG)
+    assert c.check(st(0xFFFFFFFF)) is None and c.check(st(0)) is None  # the uint32 wrap moves on
+    c = StreamCheck(CFG)
+    verdicts = [c.check(st(k, bad=k // 4)) for k in range(1, 2 * StreamCheck.WINDOW)]  # 20 % bad
+    assert any(v is not None and v.code == "bad_crc_rate" for v in verdicts)
+    c = StreamCheck(CFG)
+    assert all(c.check(st(k, bad=k // 50)) is None for k in range(1, 3 * StreamCheck.WINDOW))  # 2 %: fine
+
+
+def test_stream_verdicts_reach_the_loop_only_for_fresh_states():
+    layer = SafetyLayer(CFG)
+    s = _state(CFG.q_default.copy(), np.zeros(N))
+    s.tick = 7
+    for _ in range(3 * CFG.safety.frozen_tick_states):  # the last state repeated on late ticks: no verdict
+        assert layer.check_state(s, fresh=False).verdicts == ()
+    d = None
+    for _ in range(CFG.safety.frozen_tick_states + 1):
+        d = layer.check_state(s, fresh=True)
+    assert [v.code for v in d.verdicts] == ["frozen_tick"] and d.force == Mode.DAMP
