@@ -163,9 +163,11 @@ class PerturbedBridge:
         if not self._obs_delay:
             return s
         self._obs.append(s.copy())  # the inner bridge refills the state it returned at its next read
+        if len(self._obs) <= self._obs_delay:
+            return None  # the first measurement has not arrived yet (repeating it would be a frozen stream)
         if len(self._obs) > self._obs_delay + 1:
             self._obs.popleft()
-        return self._obs[0]  # until the pipe is full, the first state (the robot is at rest then)
+        return self._obs[0]
 
     def write(self, cmd: JointCommand) -> None:
         if self._strength != 1.0:

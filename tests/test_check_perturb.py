@@ -31,9 +31,10 @@ def test_observation_latency_delivers_the_state_k_reads_late(sim):
     seen = []
     for _ in range(8):
         sim.step_until(sim.sim_time + 0.002)
-        seen.append(b.read().t)
+        s = b.read()
+        seen.append(None if s is None else s.t)
     truth = [0.002 * (i + 1) for i in range(8)]
-    assert seen[:3] == [truth[0]] * 3  # until the pipe is full: the first state
+    assert seen[:3] == [None] * 3  # until the first measurement has come through the pipe: nothing
     assert seen[3:] == pytest.approx(truth[:5], abs=1e-12)
 
 
