@@ -31,6 +31,9 @@ class VelocityCommand:
         self.target = np.clip(np.asarray(default, dtype=np.float64), self.lo, self.hi)
         self.value = self.target.copy()  # (3,) what the policy reads; updated in place by advance()
         self._step = np.zeros(3)
+        self._lim = np.zeros(3)
+        self._lim_dt = -1.0
+        self._moving = False  # value has not reached target yet (most ticks: it has, and advance is free)
         self.refused: list[dict] = []  # refusals since the last take_refusals()
         self.clamped = 0  # accepted commands that had to be clamped into the range
 
@@ -42,6 +45,7 @@ class VelocityCommand:
             return False
         t = self.target
         t[0], t[1], t[2] = vx, vy, wz
+        self._moving = True
         if not (self.lo[0] <= vx <= self.hi[0] and self.lo[1] <= vy <= self.hi[1] and self.lo[2] <= wz <= self.hi[2]):
             np.clip(t, self.lo, self.hi, out=t)
             self.clamped += 1
@@ -51,12 +55,21 @@ class VelocityCommand:
         """Jump to v (clamped) without rate limit: only for a robot at rest (engaging a policy)."""
         np.clip(np.asarray(v, dtype=np.float64), self.lo, self.hi, out=self.target)
         self.value[:] = self.target
+        self._moving = False
 
     def advance(self, dt: float) -> None:
         """One tick of dt [s]: value moves towards the accepted command by at most max_rate * dt per axis."""
-        s = self._step
+        if not self._moving:
+            return
+        if dt != self._lim_dt:
+            np.multiply(self.max_rate, dt, out=self._lim)
+            self._lim_dt = dt
+        s, lim = self._step, self._lim
         np.subtract(self.target, self.value, out=s)
-        lim = self.max_rate * dt
+        if (np.abs(s) <= lim).all():
+            self.value[:] = self.target
+            self._moving = False
+            return
         np.clip(s, -lim, lim, out=s)
         self.value += s
 
