@@ -1,8 +1,9 @@
 """The runtime's side of the G1 wire: a Bridge over DDS or Zenoh, to the real robot or the virtual G1.
 
 Echoes ``mode_machine`` from the robot's state, puts a CRC on every command, checks the CRC of every
-state (configurable), and watches ``rt/lowcmd`` for any other publisher. In observe and shadow modes it
-publishes nothing at all. On the hot path no IDL object is built: states and commands go between the
+state (configurable), and watches ``rt/lowcmd`` for any other publisher, by writer (``foreign_publisher``:
+who, cheap enough for every tick; ``foreign_publishers_seen``: how many samples). In observe and shadow
+modes it publishes nothing at all. On the hot path no IDL object is built: states and commands go between the
 transport's bytes and numpy through the codecs of ``bridges.unitree_hg``.
 """
 
@@ -44,8 +45,11 @@ class G1Bridge:
         self._state = self._state_codec.new_state()
         self._state_sub = transport.subscribe_latest_bytes(TOPIC_LOWSTATE, LowState_)
         # another process commanding the robot is the most dangerous thing on this wire: listen for it
-        # (only counted, never decoded)
-        self._foreign = transport.subscribe_latest_bytes(TOPIC_LOWCMD, LowCmd_, foreign_only=True)
+        # (counted by writer, never decoded)
+        self._foreign = transport.subscribe_writers_bytes(TOPIC_LOWCMD, LowCmd_, foreign_only=True)
+        self._foreign_total = 0  # foreign samples taken so far
+        self._foreign_seen_mark = 0  # _foreign_total at the last foreign_publishers_seen()
+        self._foreign_pending: dict = {}  # writer -> samples since the last foreign_publisher()
         self._pub = transport.publisher_bytes(TOPIC_LOWCMD, LowCmd_) if publish else None
         self._gt_sub = transport.subscribe_latest_bytes(TOPIC_GROUND_TRUTH, GroundTruth_) if sim_ground_truth else None
         self._gt: BasePose | None = None
@@ -91,11 +95,30 @@ class G1Bridge:
         self._pub(self._cmd_codec.encode(cmd, mode_machine=self.mode_machine))
         self.sent += 1
 
+    def _poll_foreign(self) -> None:
+        for writer, _ in self._foreign.take():
+            self._foreign_pending[writer] = self._foreign_pending.get(writer, 0) + 1
+            self._foreign_total += 1
+
     def foreign_publishers_seen(self) -> int:
-        """LowCmd_ samples from another process since the last call (0 = nobody else commands the robot)."""
-        before = self._foreign.count
-        self._foreign.take()
-        return self._foreign.count - before
+        """LowCmd_ samples from another participant since the last call (0 = nobody else commands the
+        robot). Independent of foreign_publisher(): each reports every sample once."""
+        self._poll_foreign()
+        n = self._foreign_total - self._foreign_seen_mark
+        self._foreign_seen_mark = self._foreign_total
+        return n
+
+    def foreign_publisher(self) -> dict | None:
+        """None, or, when samples from another rt/lowcmd writer arrived since the last call: ``{"writer":
+        its identity (``dds:<GUID>``, ``zenoh:...``), "samples": how many since the last call, "writers": every
+        writer heard since the last call}``. An empty take (~1 us) on the foreign reader, nothing decoded;
+        the first sample of a DDS writer costs one look-up of its GUID (~20-100 us), cached after."""
+        self._poll_foreign()
+        if not self._foreign_pending:
+            return None
+        pending, self._foreign_pending = self._foreign_pending, {}
+        names = [self._foreign.identity(w) for w in pending]
+        return {"writer": names[0], "samples": sum(pending.values()), "writers": names}
 
     def ground_truth(self) -> BasePose | None:
         if self._gt_sub is None:

@@ -2,24 +2,41 @@
 where DDS is a poor fit: Wi-Fi, across subnets, through a Zenoh router or zenoh-bridge-dds).
 
 Both carry the unitree_hg messages on the same names (``rt/lowcmd``, ``rt/lowstate``); Zenoh carries the
-CDR bytes DDS would put on the wire. Loopback-safe defaults: DDS with unicast discovery on ``lo``
-(multicast does not work there), Zenoh with scouting off and explicit endpoints.
+CDR bytes DDS would put on the wire. Defaults:
+
+* DDS on the one interface asked for (``lo`` by default) with multicast discovery, as Unitree's SDK
+  configures Cyclone on ``lo`` (so an unmodified SDK process meets ours); ``discovery="unicast"`` is the
+  fallback for kernels whose ``lo`` drops multicast (fixed peers; it cannot meet the SDK's default). Cyclone
+  11.0.1 binds its receive sockets to the wildcard address whatever its configuration (ddsi_udp.c: the
+  unicast and multicast receive sockets are created with ``bind_to_any``), so with our own profile each
+  such socket is bound to the interface's device afterwards (``SO_BINDTODEVICE``): it then takes packets
+  from that interface only (``ss`` shows ``0.0.0.0%lo:PORT``). The transmit socket is bound to the
+  interface's address by Cyclone itself.
+* Zenoh with scouting off and explicit endpoints (no socket on a wildcard address).
 
 Two levels: ``publisher`` / ``subscribe`` take and give IDL objects (tests, tools, SDK interop);
 ``publisher_bytes`` / ``subscribe_latest_bytes`` take and give the serialized samples themselves (CDR,
 encapsulation header included: exactly what ``type_.serialize()`` gives and what Unitree's SDK sends),
 for the codecs of ``bridges.unitree_hg`` on the hot path, with no IDL object built on either side.
+``subscribe_writers_bytes`` gives every sample with the writer that sent it (the virtual G1's arbitration
+between writers, the runtime's watch for a foreign commander).
 """
 
 from __future__ import annotations
 
+import itertools
 import os
+import socket
+import sys
+import uuid
+from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Any, Callable, Literal, Protocol
 
 from gvhc_runtime.errors import BridgeError, ConfigError
 
 Mode = Literal["peer", "client"]
+Discovery = Literal["multicast", "unicast"]
 
 
 class Latest(Protocol):
@@ -44,6 +61,24 @@ class LatestBytes(Protocol):
         ...
 
 
+class WriterSamples(Protocol):
+    """Every sample of a subscription with the writer that sent it, oldest first (up to a depth per take)."""
+
+    count: int  # samples with data taken so far
+    invalid: int  # DDS samples without data skipped; Zenoh: 0
+
+    def take(self) -> list[tuple[Hashable, bytes]]:
+        """(writer, serialized sample) for each sample since the last take; writer: a key, equal for samples
+        of the same writer (DDS: its publication handle; Zenoh: its source id, or one key for all senders that
+        attach none)."""
+        ...
+
+    def identity(self, writer: Hashable) -> str:
+        """A readable, stable name of a writer: ``dds:<writer GUID>``, ``zenoh:<session id>/<entity id>``, or
+        ``zenoh:unidentified ...``. The first call for a DDS writer asks Cyclone (~20-100 us): cached after."""
+        ...
+
+
 class Transport(Protocol):
     def publisher(self, topic: str, type_: type) -> Callable[[Any], None]: ...
     def subscribe(self, topic: str, type_: type, *, foreign_only: bool = False) -> Latest: ...
@@ -54,21 +89,84 @@ class Transport(Protocol):
         ...
 
     def subscribe_latest_bytes(self, topic: str, type_: type, *, foreign_only: bool = False) -> LatestBytes: ...
+
+    def subscribe_writers_bytes(self, topic: str, type_: type, *, foreign_only: bool = False,
+                                depth: int = 16) -> WriterSamples:
+        """Samples kept per take: depth (a keyless topic has one instance, so several writers share it)."""
+        ...
+
     def close(self) -> None: ...
 
 
 # -- Cyclone DDS ----------------------------------------------------------------------------------------
 
-def cyclone_config(interface: str = "lo", peers: tuple[str, ...] = ("127.0.0.1",)) -> str:
-    """CYCLONEDDS_URI XML: the given interface; on loopback, no multicast and explicit unicast peers."""
-    if interface == "lo":
+def cyclone_config(interface: str = "lo", peers: tuple[str, ...] = ("127.0.0.1",), *,
+                   discovery: Discovery = "multicast") -> str:
+    """CYCLONEDDS_URI XML for one interface. multicast: the interface as Unitree's SDK names it (multicast
+    as the OS reports it: Cyclone takes ``lo`` as multicast-capable; ephemeral unicast ports), which meets
+    an SDK process with its default configuration. unicast: no multicast, explicit peers and participant
+    indices (for a kernel whose ``lo`` drops multicast; it cannot meet the SDK's default)."""
+    if discovery == "unicast":
         peer_xml = "".join(f"<Peer address='{p}'/>" for p in peers)
-        return ("<CycloneDDS><Domain id='any'><General><Interfaces><NetworkInterface name='lo'/></Interfaces>"
-                "<AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto</ParticipantIndex>"
-                f"<MaxAutoParticipantIndex>50</MaxAutoParticipantIndex><Peers>{peer_xml}</Peers></Discovery>"
-                "</Domain></CycloneDDS>")
-    return (f"<CycloneDDS><Domain id='any'><General><Interfaces><NetworkInterface name='{interface}'/>"
-            "</Interfaces></General></Domain></CycloneDDS>")
+        return (f"<CycloneDDS><Domain id='any'><General><Interfaces><NetworkInterface name='{interface}'/>"
+                "</Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery>"
+                "<ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>50</MaxAutoParticipantIndex>"
+                f"<Peers>{peer_xml}</Peers></Discovery></Domain></CycloneDDS>")
+    if discovery != "multicast":
+        raise ConfigError(f"DDS discovery {discovery!r}: expected 'multicast' or 'unicast'")
+    return (f"<CycloneDDS><Domain id='any'><General><Interfaces><NetworkInterface name='{interface}' "
+            "priority='default' multicast='default'/></Interfaces></General></Domain></CycloneDDS>")
+
+
+def socket_fds() -> dict[int, str]:
+    """This process's socket descriptors and their inodes (``socket:[N]``); empty where there is no /proc."""
+    try:
+        names = os.listdir("/proc/self/fd")
+    except OSError:
+        return {}
+    out = {}
+    for name in names:
+        try:
+            link = os.readlink(f"/proc/self/fd/{name}")
+        except OSError:  # closed meanwhile (the listing's own descriptor, another thread's)
+            continue
+        if link.startswith("socket:"):
+            out[int(name)] = link
+    return out
+
+
+def confine_to_device(fd: int, device: str) -> str | None:
+    """Bind a UDP socket that listens on the wildcard address to one network device, so that it takes
+    packets arriving on that device only. Returns ``host%device:port``, or None for any other socket.
+    Raises OSError when the OS refuses (before Linux 5.7 it needs CAP_NET_RAW)."""
+    s = socket.socket(fileno=os.dup(fd))  # a duplicate: closing it leaves Cyclone's descriptor open
+    try:
+        if s.type != socket.SOCK_DGRAM or s.family not in (socket.AF_INET, socket.AF_INET6):
+            return None
+        host, port = s.getsockname()[:2]
+        if host not in ("0.0.0.0", "::"):
+            return None
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_BINDTODEVICE, device.encode())
+        return f"{host}%{device}:{port}"
+    finally:
+        s.close()
+
+
+def _confine_new_sockets(before: dict[int, str], device: str) -> tuple[list[str], list[str]]:
+    """Confine the wildcard UDP sockets opened since ``before`` (Cyclone's, when called around the
+    creation of a participant) to device: (confined addresses, errors)."""
+    confined, errors = [], []
+    for fd, inode in socket_fds().items():
+        if before.get(fd) == inode:
+            continue
+        try:
+            where = confine_to_device(fd, device)
+        except OSError as e:
+            errors.append(f"fd {fd}: {e}")
+            continue
+        if where is not None:
+            confined.append(where)
+    return confined, errors
 
 
 class _DdsLatestBytes:
@@ -133,20 +231,86 @@ class _DdsLatest:
         return msg
 
 
+def _guid_of_endpoint(key: bytes, *_rest) -> uuid.UUID:
+    return uuid.UUID(bytes=key)  # an endpoint's key is its GUID
+
+
+def _no_qos(_cqos) -> None:
+    return None
+
+
+class _DdsWriterSamples:
+    """Every valid sample of a DDS reader with its writer's publication handle (from the SampleInfo that
+    ``ddspy_take`` returns with each serialized sample: no decoding). Samples without data are counted in
+    ``invalid``; which writer left cannot be read from them (Cyclone hands over the handle of the instance's
+    last writer), so a writer that went away is known by its silence."""
+
+    def __init__(self, reader, topic: str, depth: int) -> None:
+        from cyclonedds._clayer import ddspy_get_matched_publication_data, ddspy_take
+        from cyclonedds.core import InstanceState, SampleState, ViewState
+
+        self._reader = reader
+        self._topic = topic
+        self._take = ddspy_take
+        self._matched = ddspy_get_matched_publication_data
+        self._mask = SampleState.Any | ViewState.Any | InstanceState.Any
+        self._depth = depth
+        self._names: dict[Hashable, str] = {}
+        self.count = 0
+        self.invalid = 0
+
+    def take(self) -> list[tuple[Hashable, bytes]]:
+        got = self._take(self._reader._ref, self._mask, self._depth)
+        if type(got) is int:
+            raise BridgeError(f"DDS: taking from {self._topic} failed with code {got}")
+        out: list[tuple[Hashable, bytes]] = []
+        for data, info in got:
+            if info.valid_data:
+                out.append((info.publication_handle, data))
+            else:
+                self.invalid += 1
+        self.count += len(out)
+        return out
+
+    def identity(self, writer: Hashable) -> str:
+        name = self._names.get(writer)
+        if name is not None:
+            return name
+        # the writer's discovery data, as DataReader.get_matched_publication_data asks for it, but only its
+        # GUID built from it (the binding's own QoS conversion costs ~0.3-0.6 ms; this ~20-100 us)
+        guid = self._matched(self._reader._ref, writer, _guid_of_endpoint, _no_qos)
+        if guid is None:  # no longer matched (it went away): named by its handle, not cached
+            return f"dds:publication handle {writer}"
+        name = self._names[writer] = f"dds:{guid}"
+        return name
+
+
 class DdsTransport:
     """One DomainParticipant; writers reliable keep-last-1 (compatible with any reader), readers best-effort
-    keep-last-1 (compatible with any writer, and never queue stale states)."""
+    keep-last-1 (compatible with any writer, and never queue stale states).
 
-    def __init__(self, domain: int = 0, interface: str = "lo") -> None:
+    With our own profile (no CYCLONEDDS_URI of the user's) the participant's wildcard receive sockets are
+    bound to the interface's device: ``confined`` lists them (``0.0.0.0%lo:PORT``); where the OS refuses,
+    one line on stderr says so and the sockets stay open to every interface."""
+
+    def __init__(self, domain: int = 0, interface: str = "lo", *, discovery: Discovery = "multicast") -> None:
         from cyclonedds.core import Policy, Qos
         from cyclonedds.domain import DomainParticipant
 
-        if "CYCLONEDDS_URI" not in os.environ:  # a user's own Cyclone config wins
-            os.environ["CYCLONEDDS_URI"] = cyclone_config(interface)
+        profile = cyclone_config(interface, discovery=discovery)
+        # a user's own Cyclone config wins (we then do not know which interfaces it names: nothing confined)
+        ours = os.environ.setdefault("CYCLONEDDS_URI", profile) == profile
+        before = socket_fds()
         try:
             self._dp = DomainParticipant(domain)
         except Exception as e:  # cyclonedds raises DDSException with a numeric code
             raise BridgeError(f"DDS: cannot join domain {domain} on interface {interface!r}: {e}") from None
+        self.confined: list[str] = []
+        if ours:
+            self.confined, errors = _confine_new_sockets(before, interface)
+            if errors:
+                print(f"DDS: could not bind the receive sockets to interface {interface!r} ({'; '.join(errors)}): "
+                      "they take packets from every interface", file=sys.stderr, flush=True)
         self._Policy = Policy
         self._wqos = Qos(Policy.Reliability.Reliable(max_blocking_time=0), Policy.History.KeepLast(1))
         self._rqos = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(1))
@@ -187,19 +351,33 @@ class DdsTransport:
     def subscribe_latest_bytes(self, topic: str, type_: type, *, foreign_only: bool = False) -> LatestBytes:
         return self._reader(topic, type_, foreign_only)
 
+    def subscribe_writers_bytes(self, topic: str, type_: type, *, foreign_only: bool = False,
+                                depth: int = 16) -> WriterSamples:
+        return _DdsWriterSamples(self._data_reader(topic, type_, foreign_only, depth), topic, depth)
+
     def _reader(self, topic: str, type_: type, foreign_only: bool) -> _DdsLatestBytes:
+        return _DdsLatestBytes(self._data_reader(topic, type_, foreign_only, 1), topic)
+
+    def _data_reader(self, topic: str, type_: type, foreign_only: bool, depth: int):
         from cyclonedds.core import Qos
         from cyclonedds.sub import DataReader
 
+        P = self._Policy
         qos = self._rqos
-        if foreign_only:
-            qos = Qos(self._Policy.Reliability.BestEffort, self._Policy.History.KeepLast(1),
-                      self._Policy.IgnoreLocal.Participant)
-        return _DdsLatestBytes(DataReader(self._dp, self._topic(topic, type_), qos=qos), topic)
+        if foreign_only or depth != 1:
+            qos = Qos(P.Reliability.BestEffort, P.History.KeepLast(depth),
+                      *((P.IgnoreLocal.Participant,) if foreign_only else ()))
+        return DataReader(self._dp, self._topic(topic, type_), qos=qos)
 
     def close(self) -> None:
+        """Deletes the participant now, and with it every reader and writer of it (Cyclone deletes an
+        entity's children): peers learn at once that our writers are gone (a sample without data), not
+        when our lease expires (10 s). The binding alone deletes an entity only with its last Python
+        reference, which for a participant its readers and writers hold until the interpreter exits."""
         self._topics.clear()
-        self._dp = None
+        dp, self._dp = self._dp, None
+        if dp is not None:
+            dp.__del__()  # the binding's own deletion (unregisters it, then dds_delete); idempotent
 
 
 # -- Zenoh ------------------------------------------------------------------------------------------------
@@ -248,6 +426,42 @@ class _ZenohLatestBytes:
         return None if last is None else last.payload.to_bytes()
 
 
+ZENOH_UNIDENTIFIED = "zenoh:unidentified (a sender that attaches no source info; several such are one)"
+
+
+def _zenoh_source(sample) -> str:
+    si = sample.source_info
+    if si is None:
+        return ZENOH_UNIDENTIFIED
+    gid = si.source_id
+    return f"zenoh:{gid.zid}/{gid.eid}"
+
+
+class _ZenohWriterSamples:
+    """Zenoh samples with their sender: a sample's source info (session id and entity id of the publisher)
+    when the sender attached it, as this module's publishers do; Zenoh attaches none by itself, so other
+    senders cannot be told apart (one ``ZENOH_UNIDENTIFIED`` writer)."""
+
+    invalid = 0
+
+    def __init__(self, subscriber) -> None:
+        self._sub = subscriber
+        self.count = 0
+
+    def take(self) -> list[tuple[Hashable, bytes]]:
+        out: list[tuple[Hashable, bytes]] = []
+        while True:
+            s = self._sub.try_recv()
+            if s is None:
+                break
+            out.append((_zenoh_source(s), s.payload.to_bytes()))
+        self.count += len(out)
+        return out
+
+    def identity(self, writer: Hashable) -> str:
+        return str(writer)
+
+
 class _ZenohLatest:
     def __init__(self, raw: _ZenohLatestBytes, type_: type) -> None:
         self._raw = raw
@@ -278,22 +492,25 @@ class ZenohTransport:
         self._decl: list = []
 
     def publisher(self, topic: str, type_: type) -> Callable[[Any], None]:
-        pub = self._declare_publisher(topic)
-        return lambda msg: pub.put(msg.serialize())
+        put = self._declare_publisher(topic)
+        return lambda msg: put(msg.serialize())
 
     def publisher_bytes(self, topic: str, type_: type) -> Callable[[bytes | memoryview], None]:
         # put takes bytes or bytearray, not a memoryview: bytes() copies a codec's view once (and is free
         # on a bytes object); zenoh then owns its payload, so the codec may reuse its buffer at once
-        pub = self._declare_publisher(topic)
-        return lambda data: pub.put(bytes(data))
+        put = self._declare_publisher(topic)
+        return lambda data: put(bytes(data))
 
-    def _declare_publisher(self, topic: str):
+    def _declare_publisher(self, topic: str) -> Callable[[bytes], None]:
+        """A put that attaches the publisher's source info (its id, a sequence number), so that a receiver
+        can tell this writer from others (~0.1 us a put)."""
         import zenoh
 
         pub = self._session.declare_publisher(topic, congestion_control=zenoh.CongestionControl.DROP,
                                               express=True)
         self._decl.append(pub)
-        return pub
+        gid, sn, SourceInfo = pub.id, itertools.count(1), zenoh.SourceInfo
+        return lambda data: pub.put(data, source_info=SourceInfo(gid, next(sn)))
 
     def subscribe(self, topic: str, type_: type, *, foreign_only: bool = False) -> Latest:
         return _ZenohLatest(self.subscribe_latest_bytes(topic, type_, foreign_only=foreign_only), type_)
@@ -305,6 +522,15 @@ class ZenohTransport:
         sub = self._session.declare_subscriber(topic, zenoh.handlers.RingChannel(4), allowed_origin=origin)
         self._decl.append(sub)
         return _ZenohLatestBytes(sub)
+
+    def subscribe_writers_bytes(self, topic: str, type_: type, *, foreign_only: bool = False,
+                                depth: int = 16) -> WriterSamples:
+        import zenoh
+
+        origin = zenoh.Locality.REMOTE if foreign_only else zenoh.Locality.ANY
+        sub = self._session.declare_subscriber(topic, zenoh.handlers.RingChannel(depth), allowed_origin=origin)
+        self._decl.append(sub)
+        return _ZenohWriterSamples(sub)
 
     def put_bytes(self, key: str, payload: bytes) -> None:
         self._session.put(key, payload)
@@ -323,9 +549,10 @@ class ZenohTransport:
 
 
 def open_transport(kind: str, *, domain: int = 0, interface: str = "lo", zenoh_mode: Mode = "peer",
-                   listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> Transport:
+                   listen: tuple[str, ...] = (), connect: tuple[str, ...] = (),
+                   discovery: Discovery = "multicast") -> Transport:
     if kind == "dds":
-        return DdsTransport(domain, interface)
+        return DdsTransport(domain, interface, discovery=discovery)
     if kind == "zenoh":
         return ZenohTransport(ZenohEndpoints(zenoh_mode, listen, connect))
     raise ConfigError(f"transport {kind!r}: expected 'dds' or 'zenoh'")

@@ -35,6 +35,7 @@ def cmd_run(a: argparse.Namespace) -> int:
     wire = WireOptions(domain=a.domain, interface=a.interface, zenoh_mode=a.zenoh_mode, listen=tuple(a.listen or ()),
                        connect=tuple(a.connect or ()), arm=a.arm, observe=a.observe, shadow=a.shadow,
                        check_crc=not a.no_crc_check, sim_ground_truth=a.sim_ground_truth,
+                       foreign_publisher=a.foreign_publisher,
                        preflight_rate_hz=a.preflight_rate_hz)
     if a.bridge in ("dds", "zenoh") and a.lockstep:
         raise GvhcError(f"--lockstep needs the in-process simulator; --bridge {a.bridge} runs on the wall clock")
@@ -150,15 +151,16 @@ def _wire_args(p: argparse.ArgumentParser) -> None:
 def cmd_sim_server(a: argparse.Namespace) -> int:
     from bridges.transport import open_transport
     from bridges.mujoco_model import SimOptions
-    from bridges.virtual_g1 import ScriptedRemote, parse_remote_script, serve
+    from bridges.virtual_g1 import ScriptedRemote, parse_gantry, parse_remote_script, serve
     from gvhc_runtime.robot_config import load_robot_config
 
     robot = load_robot_config(a.robot)
     remote = ScriptedRemote(parse_remote_script(a.remote))
+    gantry, release_after_s = parse_gantry(a.gantry)
     rt_opts = _realtime_options(a, default_require=False)
     rt_report = _prepare_realtime(rt_opts, "virtual_g1")
     tr = open_transport(a.transport, domain=a.domain, interface=a.interface, zenoh_mode=a.zenoh_mode,
-                        listen=tuple(a.listen or ()), connect=tuple(a.connect or ()))
+                        listen=tuple(a.listen or ()), connect=tuple(a.connect or ()), discovery=a.dds_discovery)
     from gvhc_runtime.realtime import enter_tick
 
     enter_tick(rt_opts, rt_report)
@@ -166,9 +168,12 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
           flush=True)
     st = serve(robot, tr, duration_s=a.duration, mode_machine=a.mode_machine, cmd_timeout_s=a.cmd_timeout,
                remote=remote, initial_pose=a.initial_pose, status_path=a.status_json,
-               sim=SimOptions(scene=a.scene))
+               sim=SimOptions(scene=a.scene), gantry=gantry, release_after_s=release_after_s)
+    refused = ", ".join(f"{k} {v}" for k, v in sorted(st.refused.items())) or "none"
     print(f"virtual G1: {st.ticks} ticks, {st.commands_applied} commands applied, {st.dropped_bad_crc} bad CRC, "
-          f"{st.dropped_mode_machine} wrong mode_machine, {st.timeouts} timeouts", file=sys.stderr)
+          f"{st.dropped_mode_machine} wrong mode_machine, {st.commands_refused} refused ({refused}), "
+          f"{st.other_writer_samples} samples of other writers ignored, {len(st.writers)} writer(s), "
+          f"{st.timeouts} timeouts", file=sys.stderr)
     return 0
 
 
@@ -386,6 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--observe", action="store_true", help="dds/zenoh: subscribe and log, never publish")
     r.add_argument("--shadow", action="store_true", help="dds/zenoh: compute and log commands, publish nothing")
     r.add_argument("--no-crc-check", action="store_true", help="accept states with a bad CRC")
+    r.add_argument("--foreign-publisher", choices=["damp", "alert"], default="damp",
+                   help="another process publishing rt/lowcmd while armed: damp at once (default) or only alert")
     r.add_argument("--preflight-rate-hz", type=float, default=500.0, help="state rate the pre-flight expects "
                    "before arming (the G1's 500 Hz; lower only for dry runs against the virtual G1 on a loaded host)")
     r.add_argument("--sim-ground-truth", action="store_true", help="read the virtual G1's ground truth")
@@ -414,6 +421,12 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--initial-pose", choices=["default", "zero"], default="default")
     sv.add_argument("--duration", type=float, default=None, help="seconds to serve (default: until SIGTERM)")
     sv.add_argument("--status-json", type=Path, help="write counters here (updated every 50 ms)")
+    sv.add_argument("--gantry", nargs="+", default=["release-after", "2.5"], metavar="MODE",
+                    help="hold (hangs the whole run), release-after S (default 2.5: lowered S seconds after the "
+                         "first standing command, into a standing command only), none (starts on the floor)")
+    sv.add_argument("--dds-discovery", choices=["multicast", "unicast"], default="multicast",
+                    help="DDS discovery on the interface: multicast (default; meets Unitree's SDK on lo) or "
+                         "unicast (fixed peers, for a kernel whose lo drops multicast; the runtime must match)")
     _realtime_args(sv, "simulation")
     sv.set_defaults(func=cmd_sim_server)
 

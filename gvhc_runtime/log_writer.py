@@ -1157,6 +1157,9 @@ def _child_main(argv: list[str]) -> int:
     # (close() or its own death = EOF), so the child never dies with half a chunk in its hands.
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
+    from gvhc_runtime.realtime import leave_realtime
+
+    leave_realtime()  # a real-time parent's CPU and priority are the tick's, not the writer's
     p = argparse.ArgumentParser(prog="gvhc_runtime.log_writer", description="GVHC log writer (child process)")
     for name in ("out-fd", "ring-fd", "ack-fd", "n-motor", "n-obs", "n-action", "chunk-ticks", "ring-chunks"):
         p.add_argument(f"--{name}", type=int, required=True)

@@ -13,7 +13,7 @@ import resource
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -44,7 +44,7 @@ class Safety(Protocol):
     """The safety gate. It works in place on the loop's one command buffer and decides which mode to force."""
 
     def check_timing(self, fresh: bool, late: bool) -> Verdict | None: ...
-    def check_state(self, state: RobotState, timing: Verdict | None = None, fresh: bool = True) -> Decision: ...
+    def check_state(self, state: RobotState, found: tuple[Verdict, ...] = (), fresh: bool = True) -> Decision: ...
     def filter(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Decision: ...
     def fault(self, state: RobotState, cmd: JointCommand, error: BaseException) -> Decision: ...
     def damp_into(self, state: RobotState | None, out: JointCommand) -> None: ...
@@ -186,6 +186,7 @@ class Runtime:
         lost_state_s: float = 0.5,
         status: bool = False,
         monitors: list | None = None,
+        checks: list[Callable[[float], Verdict | None]] | None = None,
     ) -> None:
         self.bridge = bridge
         self.machine = machine
@@ -205,6 +206,9 @@ class Runtime:
         self._forced_at_tick: int | None = None
         # slow checks of the bridge (e.g. another rt/lowcmd publisher): fn(t) -> alert dict or None
         self.monitors = list(monitors or [])
+        # the bridge's own per-tick checks (e.g. another process commanding the robot): fn(t_run) -> Verdict
+        # or None; a verdict goes to safety with the state's and is forced like them
+        self.checks = list(checks or [])
         self.alerts: list[dict] = []
         self._last_state: RobotState | None = None
         self._cmd: JointCommand | None = None  # the loop's one command buffer, sized at the first state
@@ -219,16 +223,17 @@ class Runtime:
         return self._cmd
 
     # -- one tick --------------------------------------------------------------------------------------
-    def tick(self, state: RobotState, t_run: float = 0.0, timing: Verdict | None = None, fresh: bool = True
+    def tick(self, state: RobotState, t_run: float = 0.0, found: tuple[Verdict, ...] = (), fresh: bool = True
              ) -> tuple[JointCommand, int]:
         """Decide and send the command for this state; returns it (the loop's buffer: valid until the next
         tick) and the worst safety level seen.
 
-        t_run: seconds since the run started (what operator schedules count in); timing: the watchdog's
-        verdict for this tick, when it fired; fresh: the state arrived this tick (not the last one repeated)."""
+        t_run: seconds since the run started (what operator schedules count in); found: this tick's verdicts
+        from outside the state (the watchdog's, the bridge's checks'); fresh: the state arrived this tick (not
+        the last one repeated)."""
         m = self.machine
         cmd = self._buffer(state.n)
-        checked = self.safety.check_state(state, timing, fresh)
+        checked = self.safety.check_state(state, found, fresh)
         if checked.force is not None:
             self._force(checked.force, checked.reason, state.t)
         for op in self.operators:
@@ -299,6 +304,11 @@ class Runtime:
                 state = self.bridge.read()
                 fresh = state is not None
                 stale = self.safety.check_timing(fresh, late > period)
+                found = () if stale is None else (stale,)
+                for check in self.checks:
+                    v = check(deadline - t_start)
+                    if v is not None:
+                        found += (v,)
                 if fresh:
                     self._last_fresh = deadline
                 elif self._lost(deadline):
@@ -308,7 +318,7 @@ class Runtime:
                     if state is None:  # nothing heard yet: nothing to act on
                         k += 1
                         continue
-                cmd, level = self._decide(state, deadline - t_start, stale, fresh=fresh)
+                cmd, level = self._decide(state, deadline - t_start, found, fresh=fresh)
                 self._record(state, cmd, level, deadline - t_start, late, perf() - t0)
                 k += 1
                 if st.ticks % GC_EVERY == 0:
@@ -350,15 +360,16 @@ class Runtime:
         self._event(self._last_state.t, "message", {"text": f"loop ends: {self.exit_reason}"})
         return True
 
-    def _decide(self, state: RobotState, t_run: float, stale: Verdict | None, *, fresh: bool
+    def _decide(self, state: RobotState, t_run: float, found: tuple[Verdict, ...], *, fresh: bool
                 ) -> tuple[JointCommand, int]:
-        """A fresh state (or the watchdog firing) gets a full tick; a late sample within the watchdog's
-        timeout repeats the last command (still in the loop's buffer) rather than acting on old data."""
+        """A fresh state (or a verdict: the watchdog firing) gets a full tick; a late sample within the
+        watchdog's timeout repeats the last command (still in the loop's buffer) rather than acting on old
+        data."""
         if self.stats.first_tick_wall is None:
             self.stats.first_tick_wall = time.time()
-        if fresh or stale is not None:
+        if fresh or found:
             self._last_state = state
-            return self.tick(state, t_run, stale, fresh)
+            return self.tick(state, t_run, found, fresh)
         cmd = self._buffer(state.n)
         if self.stats.ticks == 0:  # nothing decided yet: the only safe repeat is damping
             self.safety.damp_into(state, cmd)

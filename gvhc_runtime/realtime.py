@@ -24,11 +24,14 @@ import ctypes
 import ctypes.util
 import os
 import resource
+import sys
+import threading
 from dataclasses import asdict, dataclass, field
 
 from gvhc_runtime.errors import GvhcError
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+SWITCH_INTERVAL_S = 0.0002
 DEFAULT_PRIORITY = 45
 
 GRANT_HINT = ("grant it: as root, or put '<user> - rtprio 95' and '<user> - memlock unlimited' in "
@@ -70,6 +73,8 @@ class RealtimeReport:
     cpus: list[int] = field(default_factory=list)
     memory_locked: bool = False
     problems: list[str] = field(default_factory=list)
+    receive_threads: list[str] = field(default_factory=list)  # threads raised to receive_priority (by name)
+    _threads_before: set[int] = field(default_factory=set, repr=False)
 
     @property
     def realtime(self) -> bool:
@@ -84,7 +89,9 @@ class RealtimeReport:
         return s
 
     def to_dict(self) -> dict:
-        return asdict(self) | {"realtime": self.realtime, "line": self.line()}
+        d = asdict(self)
+        d.pop("_threads_before")
+        return d | {"realtime": self.realtime, "line": self.line()}
 
 
 def default_cpu(role: str) -> int:
@@ -110,7 +117,7 @@ def prepare(opts: RealtimeOptions, role: str = "runtime") -> RealtimeReport:
     """Step 1 (before the run is built): CPU, SCHED_FIFO at priority + 1, locked memory.
 
     Never raises for a refusal unless ``opts.require``; each refusal is one line in ``problems``."""
-    rep = RealtimeReport(cpus=sorted(os.sched_getaffinity(0)))
+    rep = RealtimeReport(cpus=sorted(os.sched_getaffinity(0)), _threads_before=_thread_ids())
     if not opts.enabled:
         return rep
     opts.validate()
@@ -121,8 +128,13 @@ def prepare(opts: RealtimeOptions, role: str = "runtime") -> RealtimeReport:
             rep.cpus = [cpu]
         except OSError as e:
             rep.problems.append(f"CPU {cpu} refused ({e.strerror})")
+    # a Python thread waiting for the GIL forces its holder to drop it after this interval: the default
+    # 5 ms would let any other Python thread (an operator's Zenoh callback) hold up a tick for 2.5 periods
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.priority + 1))
+        # RESET_ON_FORK: a child process (the log writer, the live feed) starts at normal priority, never
+        # above or beside the tick thread on its CPU
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(opts.priority + 1))
         rep.policy, rep.priority = "SCHED_FIFO", opts.priority + 1
         rep.receive_priority = opts.priority + 1
     except OSError as e:
@@ -141,11 +153,48 @@ def prepare(opts: RealtimeOptions, role: str = "runtime") -> RealtimeReport:
 
 
 def enter_tick(opts: RealtimeOptions, rep: RealtimeReport) -> RealtimeReport:
-    """Step 2 (after the build, on the thread that will tick): drop to the tick priority."""
-    if rep.policy == "SCHED_FIFO":
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.priority))
-        rep.priority = opts.priority
+    """Step 2 (after the build, on the thread that will tick): the threads the build started (the
+    transport's receive, event and delivery threads: Cyclone DDS creates its own with explicit
+    SCHED_OTHER attributes, so they do not inherit) get the receive priority; this thread drops to the
+    tick priority."""
+    if rep.policy != "SCHED_FIFO":
+        return rep
+    me = threading.get_native_id()
+    for tid in sorted(_thread_ids() - rep._threads_before - {me}):
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(rep.receive_priority))
+            rep.receive_threads.append(_thread_name(tid))
+        except (OSError, ProcessLookupError):  # a thread that has ended meanwhile
+            pass
+    os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(opts.priority))
+    rep.priority = opts.priority
     return rep
+
+
+def _thread_ids() -> set[int]:
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
+
+
+def _thread_name(tid: int) -> str:
+    try:
+        with open(f"/proc/self/task/{tid}/comm") as f:
+            return f.read().strip()
+    except OSError:
+        return str(tid)
+
+
+def leave_realtime() -> None:
+    """For a helper process started by a real-time one (the log writer, the live feed): normal priority
+    and every CPU, so it never competes with the tick thread on the tick's own CPU."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except OSError:  # a CPU set the OS will not give back: keep what was inherited
+        pass
 
 
 def problem_line(rep: RealtimeReport) -> str | None:

@@ -63,6 +63,8 @@ class WireOptions:
     observe: bool = False  # subscribe and log only; controllers idle
     shadow: bool = False  # run everything, publish nothing
     check_crc: bool = True
+    # another process publishing rt/lowcmd while armed: "damp" (at once, the default) or "alert" (log only)
+    foreign_publisher: str = "damp"
     sim_ground_truth: bool = False  # the virtual G1 publishes its ground truth for evaluation
     preflight_s: float = 1.0
     # the state rate the pre-flight expects (70 % must arrive): the G1's 500 Hz; a dry run against the
@@ -151,6 +153,23 @@ def _foreign_publisher_monitor(bridge):
     def check(t: float) -> dict | None:
         n = bridge.foreign_publishers_seen()
         return {"code": "foreign_lowcmd", "message": f"{n} rt/lowcmd samples from another publisher"} if n else None
+
+    return check
+
+
+def _foreign_publisher_check(bridge, damp: bool):
+    """Per tick: another writer on rt/lowcmd is the most dangerous thing on this wire -> DAMP (or an alert
+    only, when so configured), naming the writer."""
+    from safety.verdict import Level, Verdict
+
+    level = Level.DAMP if damp else Level.CLAMPED
+
+    def check(t: float):
+        who = bridge.foreign_publisher()
+        if who is None:
+            return None
+        return Verdict(level, "foreign_lowcmd", f"another process publishes rt/lowcmd: {', '.join(who['writers'])} "
+                       f"({who['samples']} samples)", (), {"samples": float(who["samples"])})
 
     return check
 
@@ -252,9 +271,14 @@ def build_run(opts: RunOptions) -> Run:
             # first, so the rules after it check the corrected command as a backstop
             rules.insert(0, OsqpFilter(robot, pin_model))
         # the pre-flight before any output file exists: a refused run leaves no log behind
-        monitors = []
+        monitors, checks = [], []
         if opts.bridge in ("dds", "zenoh"):
+            w = opts.wire or WireOptions()
+            if w.foreign_publisher not in ("damp", "alert"):
+                raise ConfigError(f"--foreign-publisher {w.foreign_publisher!r}: expected damp or alert")
             monitors.append(_foreign_publisher_monitor(bridge))
+            if bridge.publish:
+                checks.append(_foreign_publisher_check(bridge, damp=w.foreign_publisher == "damp"))
             if bridge.publish:
                 import sys
 
@@ -296,7 +320,7 @@ def build_run(opts: RunOptions) -> Run:
                            print_fn=lambda m: print(m, file=sys.stderr, flush=True))
         runtime = Runtime(bridge, machine, SafetyLayer(robot, rules), tick_dt=opts.tick_dt, operators=operators,
                           log=log, fall_tilt_rad=robot.safety.max_tilt_rad, status=opts.status,
-                          monitors=monitors)
+                          monitors=monitors, checks=checks)
     except BaseException:
         for close in closers:
             close()

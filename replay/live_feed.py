@@ -211,6 +211,9 @@ def _read_consistent(seq: np.ndarray, i: int, slot: np.ndarray, last: int) -> tu
 def _child_main(argv: list[str]) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # the parent decides when the view ends
         signal.signal(sig, signal.SIG_IGN)
+    from gvhc_runtime.realtime import leave_realtime
+
+    leave_realtime()  # a real-time parent's CPU and priority are the tick's, not the view's
     p = argparse.ArgumentParser(prog="replay.live_feed", description="GVHC live view (child process)")
     for name in ("mailbox-fd", "event-fd", "ready-fd", "port", "n-motor", "n-obs", "n-action", "n-recurrent"):
         p.add_argument(f"--{name}", type=int, required=True)

@@ -85,13 +85,14 @@ class SafetyLayer:
         """The watchdog: call once per tick with whether a fresh state arrived and the tick was late."""
         return self.watchdog.update(fresh, late)
 
-    def check_state(self, state: RobotState, timing: Verdict | None = None, fresh: bool = True) -> Decision:
-        """The state's verdicts (with the watchdog's, ``timing``, when it fired) and the mode to force.
-        fresh: the state just arrived (False: the last one, repeated on a tick without a new state)."""
+    def check_state(self, state: RobotState, found: tuple[Verdict, ...] = (), fresh: bool = True) -> Decision:
+        """The state's verdicts (after ``found``: the watchdog's and the bridge's own checks', when they
+        fired) and the mode to force. fresh: the state just arrived (False: the last one, repeated on a
+        tick without a new state)."""
         stream = self.stream.check(state) if fresh else None
-        if timing is None and stream is None and self._estop is None and self._quick_state.ok(state):
+        if not found and stream is None and self._estop is None and self._quick_state.ok(state):
             return CLEAR
-        out = [] if timing is None else [timing]
+        out = list(found)
         if stream is not None:
             out.append(stream)
         if self._estop is not None:

@@ -236,18 +236,19 @@ def test_observe_and_shadow_publish_nothing(flag, tmp_path):
     assert len(data.state["t"]) > 500  # it listened and logged the whole time
 
 
-def test_a_second_publisher_appearing_later_is_reported(tmp_path):
+@pytest.mark.parametrize("policy", ["damp", "alert"])
+def test_a_second_publisher_appearing_while_armed_damps_at_once_and_is_named(policy, tmp_path):
     from bridges.transport import DdsTransport
     from bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_, make_lowcmd
 
-    dom = domain_for("late-publisher")
+    dom = domain_for(f"late-publisher-{policy}")
     status = tmp_path / "vg.json"
     server = start_server("dds", dom, 0, status)
     log, summary = tmp_path / "run.mcap", tmp_path / "s.json"
     tr = None
     try:
         run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "6", "--schedule", "stand@0",
-                   "--log", str(log), "--summary-json", str(summary))
+                   "--foreign-publisher", policy, "--log", str(log), "--summary-json", str(summary))
         deadline = time.time() + 30
         while read_status(status)["commands_applied"] < 200 and time.time() < deadline:
             time.sleep(0.05)
@@ -264,9 +265,20 @@ def test_a_second_publisher_appearing_later_is_reported(tmp_path):
             tr.close()
         stop(server)
     s = json.loads(summary.read_text())
-    if not s["ok"]:
-        warnings.warn(ended_safe_on_a_measured_stall(run.returncode, s, vg))
+    data = read_log(log)
+    alerts = [e["data"] for e in data.events if e["kind"] == "alert"]
+    foreign = [e for e in data.events if e["kind"] == "safety" and e["data"]["code"] == "foreign_lowcmd"]
+    assert foreign and "dds:" in foreign[0]["data"]["message"], [e["data"] for e in data.events][:20]
+    if policy == "damp":
+        assert run.returncode == 1 and s["exit_reason"].startswith("safety: foreign_lowcmd"), (s["exit_reason"], err)
+        assert s["final_mode"] == "DAMP"
+        damp = [e for e in data.events if e["kind"] == "mode" and e["data"]["to"] == "DAMP"]
+        assert damp and damp[0]["data"]["reason"] == "safety: foreign_lowcmd"
+        assert damp[0]["t"] - foreign[0]["t"] <= 0.0021, "damped in the tick the foreign writer was seen"
     else:
-        assert run.returncode == 0, err
-    alerts = [e["data"] for e in read_log(log).events if e["kind"] == "alert"]
-    assert alerts and alerts[0]["code"] == "foreign_lowcmd"
+        if not s["ok"]:
+            warnings.warn(ended_safe_on_a_measured_stall(run.returncode, s, vg))
+        else:
+            assert run.returncode == 0, err
+            assert s["final_mode"] == "STAND"
+        assert alerts and alerts[0]["code"] == "foreign_lowcmd"
