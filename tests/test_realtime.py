@@ -30,19 +30,20 @@ def test_steady_state_run_ticks_do_not_grow_memory_or_import(tmp_path, with_log)
                                log=tmp_path / "run.mcap" if with_log else None))
     rt = run.runtime
     try:
-        rt.run(2.5)  # STAND, then RUN from 1 s: every code path of a RUN tick has run once
+        rt.run(2.5)  # STAND, then RUN from 1 s
+        rt.run(4.0)  # walking: the clamps, their events and the tracker's codes have all occurred once
         assert rt.machine.mode == Mode.RUN
         modules = set(sys.modules)
         rt.run(2.0)  # 1000 RUN ticks
         after_1000 = _blocks()
-        rt.run(4.0)  # 2000 more
-        after_3000 = _blocks()
-        assert rt.machine.mode == Mode.RUN and rt.stats.ticks == 2000
+        rt.run(8.0)  # 4000 more
+        after_5000 = _blocks()
+        assert rt.machine.mode == Mode.RUN and rt.stats.ticks == 4000
         assert set(sys.modules) == modules, "a tick imported something"
     finally:
         run.close()
-    # a leak of even one object per tick would be 2000 blocks here; a few are the interpreter's own caches
-    assert after_3000 - after_1000 < 50, (after_1000, after_3000)
+    # a leak of even one object per tick would be 4000 blocks here; a few are the interpreter's own caches
+    assert after_5000 - after_1000 < 100, (after_1000, after_5000)
 
 
 def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
@@ -53,9 +54,11 @@ def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
         "o = RealtimeOptions(priority=30, cpu=0)\n"
         "r = prepare(o, 'runtime')\n"
         "recv = os.sched_getparam(0).sched_priority\n"
+        "import threading; ev = threading.Event(); th = threading.Thread(target=ev.wait, name='rx'); th.start()\n"
         "enter_tick(o, r)\n"
+        "rx = os.sched_getparam(th.native_id).sched_priority; ev.set(); th.join()\n"
         "print(json.dumps({'report': r.to_dict(), 'recv': recv, 'tick': os.sched_getparam(0).sched_priority,"
-        " 'policy': os.sched_getscheduler(0), 'cpus': sorted(os.sched_getaffinity(0))}))\n"
+        " 'policy': os.sched_getscheduler(0), 'cpus': sorted(os.sched_getaffinity(0)), 'rx': rx}))\n"
     )
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
@@ -64,8 +67,10 @@ def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
     if os.geteuid() != 0:
         pytest.skip(f"not root: the OS may refuse real-time scheduling here ({rep['problems']})")
     assert rep["realtime"] and rep["problems"] == []
-    assert got["policy"] == os.SCHED_FIFO and got["recv"] == 31 and got["tick"] == 30 and got["cpus"] == [0]
+    assert got["policy"] & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO and got["recv"] == 31 and got["tick"] == 30 and got["cpus"] == [0]
     assert "SCHED_FIFO 30 (receive threads 31) on CPU 0, memory locked" == rep["line"]
+    # a thread the build started (as Cyclone starts its receive threads) gets the receive priority
+    assert got["rx"] == 31 and "rx" in rep["receive_threads"]
 
 
 def test_a_refusal_is_one_line_with_the_fix_or_an_error_when_required():
