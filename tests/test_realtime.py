@@ -70,7 +70,7 @@ def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
     assert got["policy"] & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO and got["recv"] == 31 and got["tick"] == 30 and got["cpus"] == [0]
     assert "SCHED_FIFO 30 (receive threads 31) on CPU 0, memory locked" == rep["line"]
     # a thread the build started (as Cyclone starts its receive threads) gets the receive priority
-    assert got["rx"] == 31 and "rx" in rep["receive_threads"]
+    assert got["rx"] == 31 and len(rep["receive_threads"]) == 1
 
 
 def test_a_refusal_is_one_line_with_the_fix_or_an_error_when_required():
