@@ -31,6 +31,7 @@ import sys
 import uuid
 from collections.abc import Hashable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Literal, Protocol
 
 from gvhc_runtime.errors import BridgeError, ConfigError
@@ -384,9 +385,13 @@ class DdsTransport:
 
 @dataclass(frozen=True, slots=True)
 class ZenohEndpoints:
+    """credentials: a file of ``user:password`` lines (plain or sha256 passwords, zenoh's format): the
+    session then admits only peers that authenticate as one of them, and presents the first as its own."""
+
     mode: Mode = "peer"
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
+    credentials: Path | None = None
 
 
 def zenoh_config(ep: ZenohEndpoints):
@@ -402,7 +407,26 @@ def zenoh_config(ep: ZenohEndpoints):
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(list(ep.listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(ep.connect)))
+    if ep.credentials is not None:
+        user, password = _first_credentials(Path(ep.credentials))
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password,
+                                                               "dictionary_file": str(Path(ep.credentials))}))
     return conf
+
+
+def _first_credentials(path: Path) -> tuple[str, str]:
+    """(user, password) of the first ``user:password`` line of a zenoh credentials file; one line errors."""
+    try:
+        lines = [ln.strip() for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the credentials file ({e.strerror})") from None
+    for i, ln in enumerate(lines):
+        if ":" not in ln or not ln.split(":", 1)[0] or not ln.split(":", 1)[1]:
+            raise ConfigError(f"{path}: line {i + 1}: expected user:password")
+    if not lines:
+        raise ConfigError(f"{path}: no user:password line")
+    user, password = lines[0].split(":", 1)
+    return user, password
 
 
 class _ZenohLatestBytes:

@@ -53,7 +53,8 @@ def cmd_run(a: argparse.Namespace) -> int:
         physics_dt=a.physics_dt, pd_model=a.pd_model, scene=a.scene, initial_pose=a.initial_pose, schedule=a.schedule,
         log=a.log, status=a.status if a.status is not None else sys.stderr.isatty(), wire=wire,
         operator=a.operator, watchdog_ticks=a.watchdog_ticks, osqp_filter=a.osqp_filter,
-        operator_zenoh=tuple(a.operator_connect or ()), live=a.live, follow=a.follow,
+        operator_zenoh=tuple(a.operator_connect or ()), operator_listen=tuple(a.operator_listen or ()),
+        operator_credentials=a.operator_credentials, live=a.live, follow=a.follow,
     )
     if a.log is not None and not a.log.parent.is_dir():
         raise GvhcError(f"--log {a.log}: directory {a.log.parent} does not exist")
@@ -142,7 +143,7 @@ def _fmt(v: object) -> str:
 
 def _wire_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain", type=int, default=0, help="DDS domain id (the robot uses 0)")
-    p.add_argument("--interface", default="lo", help="DDS network interface (default lo: unicast discovery)")
+    p.add_argument("--interface", default="lo", help="DDS network interface; its sockets are bound to it (default lo: multicast discovery on loopback)")
     p.add_argument("--zenoh-mode", choices=["peer", "client"], default="peer")
     p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to")
@@ -385,7 +386,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--operator", choices=["schedule", "remote", "keyboard", "zenoh"], default="schedule",
                    help="who drives the modes and the velocity command: --schedule, the G1 remote (Start, A, "
                         "Select; sticks), the keyboard (s r d/space, w x a z q e), or Zenoh keys gvhc/operator/*")
-    r.add_argument("--operator-connect", action="append", help="Zenoh endpoint for --operator zenoh")
+    r.add_argument("--operator-connect", action="append", help="Zenoh endpoint for --operator zenoh to connect to")
+    r.add_argument("--operator-listen", action="append", help="Zenoh endpoint --operator zenoh listens on "
+                   "(default tcp/127.0.0.1:7448 when it connects nowhere: loopback only)")
+    r.add_argument("--operator-credentials", type=Path, help="zenoh user:password file: only peers that "
+                   "authenticate as one of its users reach the operator keys (the first line is the runtime's own)")
     _wire_args(r)
     r.add_argument("--arm", action="store_true", help="dds/zenoh: confirm that commands may be published")
     r.add_argument("--observe", action="store_true", help="dds/zenoh: subscribe and log, never publish")

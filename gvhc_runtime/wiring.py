@@ -39,7 +39,11 @@ class RunOptions:
     status: bool = False
     wire: WireOptions | None = None  # for --bridge dds / zenoh
     operator: str = "schedule"  # schedule | remote | keyboard | zenoh
-    operator_zenoh: tuple[str, ...] = ()  # endpoints the zenoh operator connects to
+    operator_zenoh: tuple[str, ...] = ()  # endpoints the zenoh operator session connects to
+    # endpoints it listens on (default: 127.0.0.1 only, when it connects nowhere); credentials: a zenoh
+    # user:password file - only peers that authenticate as one of its users reach the operator keys
+    operator_listen: tuple[str, ...] = ()
+    operator_credentials: Path | None = None
     watchdog_ticks: int | None = None  # override the robot config's safety.watchdog_ticks
     osqp_filter: bool = False  # the optional OSQP command filter (see safety/osqp_filter.py)
     live: str | None = None  # "[HOST:]PORT": stream the ticks to a Foxglove live view (replay/live_feed.py)
@@ -48,6 +52,9 @@ class RunOptions:
     # the log's metadata and the pre-flight; require_realtime makes the pre-flight refuse without it
     realtime: dict | None = None
     require_realtime: bool = False
+
+
+OPERATOR_LISTEN = "tcp/127.0.0.1:7448"  # --operator zenoh with no endpoint: loopback only
 
 
 @dataclass(slots=True)
@@ -255,7 +262,9 @@ def build_run(opts: RunOptions) -> Run:
                 from bridges.operator_inputs import ZenohOperator
                 from bridges.transport import ZenohEndpoints, ZenohTransport
 
-                operator_session = ZenohTransport(ZenohEndpoints("peer", (), opts.operator_zenoh))
+                listen = opts.operator_listen or (() if opts.operator_zenoh else (OPERATOR_LISTEN,))
+                operator_session = ZenohTransport(ZenohEndpoints("peer", listen, opts.operator_zenoh,
+                                                                 opts.operator_credentials))
                 closers.append(operator_session.close)
                 operators.append(ZenohOperator(operator_session, command, max_cmd))
         if follower is not None and not observe:

@@ -79,3 +79,59 @@ def test_a_bad_command_flag_is_a_one_line_error(value, msg):
                         "--command", f"vx={value}", "--duration", "1"], cwd=ROOT, capture_output=True, text=True,
                        timeout=60)
     assert p.returncode == 2 and msg in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+def test_with_credentials_only_an_authenticated_operator_reaches_the_keys(tmp_path):
+    creds = tmp_path / "operators.txt"
+    creds.write_text("gvhc-runtime:rt-secret\noperator:op-secret\n")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    run = build_run(RunOptions(policy=POLICY, schedule="", operator="zenoh", operator_listen=(ep,),
+                               operator_credentials=creds))
+
+    def peer(auth: dict | None):
+        cfg = zenoh_config(ZenohEndpoints("peer", (), (ep,)))
+        if auth is not None:
+            cfg.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+        return zenoh.open(cfg)
+
+    inbox = run.runtime.operators[0]  # what reached the operator keys (applied on the next tick)
+
+    def reached() -> list:
+        with inbox._lock:
+            return list(inbox._modes)
+
+    try:
+        for auth in (None, {"user": "operator", "password": "wrong"}):  # refused at the handshake
+            stranger = peer(auth)
+            time.sleep(1.0)
+            stranger.put(KEY_MODE, b"stand")
+            time.sleep(0.3)
+            assert reached() == [], auth
+            stranger.close()
+        op = peer({"user": "operator", "password": "op-secret"})
+        try:
+            time.sleep(1.0)
+            op.put(KEY_MODE, b"stand")
+            time.sleep(0.3)
+            assert [m for m, _ in reached()] == [Mode.STAND]
+            run.runtime.run(0.1)
+            assert run.runtime.machine.mode == Mode.STAND
+        finally:
+            op.close()
+    finally:
+        run.close()
+
+
+def test_the_zenoh_operator_listens_on_loopback_only_by_default():
+    from gvhc_runtime.wiring import OPERATOR_LISTEN
+
+    assert OPERATOR_LISTEN.startswith("tcp/127.0.0.1:")
+    run = build_run(RunOptions(policy=POLICY, schedule="", operator="zenoh"))
+    try:
+        import psutil
+
+        listening = [c.laddr for c in psutil.Process().net_connections("tcp") if c.status == "LISTEN"]
+        assert any(a.port == int(OPERATOR_LISTEN.rsplit(":", 1)[1]) and a.ip == "127.0.0.1" for a in listening)
+        assert not any(a.ip in ("0.0.0.0", "::") for a in listening), listening
+    finally:
+        run.close()

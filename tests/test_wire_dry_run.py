@@ -191,12 +191,14 @@ def test_preflight_refuses_wrong_mode_machine_and_stale_state(tmp_path):
     status = tmp_path / "vg.json"
     server = start_server("dds", dom, 0, status, "--mode-machine", "4")
     try:
-        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "2", "--schedule", "stand@0")
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "2", "--schedule", "stand@0",
+                   "--log", str(tmp_path / "refused.mcap"))
         out, err = run.communicate(timeout=60)
     finally:
         stop(server)
     assert run.returncode == 2 and "mode_machine" in err and "robot reports 4" in err
     assert read_status(status)["commands_applied"] == 0
+    assert not (tmp_path / "refused.mcap").exists(), "a refused run leaves no log behind"
     # nobody publishes state at all
     run = gvhc("run", "--bridge", "dds", "--domain", str(domain_for("nobody")), "--arm", "--duration", "2")
     out, err = run.communicate(timeout=60)
