@@ -109,7 +109,7 @@ def _realtime_options(a: argparse.Namespace, *, default_require: bool):
 
 
 def _prepare_realtime(opts, role: str):
-    """Real-time scheduling before the run is built (so the transport's threads inherit it); one line on
+    """Real-time scheduling before the run is built (enter_tick raises the threads the build starts); one line on
     stderr for each refusal, with the fix."""
     from gvhc_runtime.realtime import prepare, problem_line
 

@@ -75,6 +75,7 @@ class TickLog(Protocol):
     def event(self, t: float, kind: str, data: dict) -> None: ...
 
 
+FORCING_LEVEL = 2  # a verdict at this level (DAMP) or above forces a mode: it gets a full tick even on old state
 GC_EVERY = 500  # ticks between gen-0 collections (and slow bridge monitors): 1 s at 500 Hz
 
 
@@ -358,6 +359,8 @@ class Runtime:
             return False
         self.lost = self.exit_reason = f"no state for {deadline - self._last_fresh:.3f} s"
         self._event(self._last_state.t, "message", {"text": f"loop ends: {self.exit_reason}"})
+        # whatever the watchdog did, the last word on the wire is damping
+        self.stop_with_damping(f"lost the robot: {self.exit_reason}")
         return True
 
     def _decide(self, state: RobotState, t_run: float, found: tuple[Verdict, ...], *, fresh: bool
@@ -367,7 +370,7 @@ class Runtime:
         data."""
         if self.stats.first_tick_wall is None:
             self.stats.first_tick_wall = time.time()
-        if fresh or found:
+        if fresh or any(v.level >= FORCING_LEVEL for v in found):
             self._last_state = state
             return self.tick(state, t_run, found, fresh)
         cmd = self._buffer(state.n)

@@ -8,9 +8,11 @@ Two steps, because the transport's receive threads are created while the run is 
 creating thread's scheduling:
 
 1. ``prepare``: before anything is built, the main thread takes its CPU and SCHED_FIFO at ``priority + 1``
-   and memory is locked. Threads created from now on (Cyclone DDS's receive threads, Zenoh's runtime)
-   inherit that: a state that arrives preempts the tick thread's final spin instead of waiting behind it.
-2. ``enter_tick``: after the build, the main thread drops to ``priority``: it is the tick thread now.
+   and memory is locked.
+2. ``enter_tick``: after the build, the threads it started (Cyclone DDS's receive, event and delivery
+   threads, which it creates with explicit SCHED_OTHER attributes; Zenoh's runtime) get ``priority + 1``
+   on the other CPUs, so an arriving state is taken at once but never at the tick thread's expense; the
+   main thread drops to ``priority``: it is the tick thread now.
 
 The default priority (45) stays below the 50 at which a PREEMPT_RT kernel runs its interrupt threads, so
 the network card is never starved by a spinning control loop; any SCHED_FIFO priority beats every
@@ -74,6 +76,7 @@ class RealtimeReport:
     memory_locked: bool = False
     problems: list[str] = field(default_factory=list)
     receive_threads: list[str] = field(default_factory=list)  # threads raised to receive_priority (by name)
+    receive_cpus: list[int] = field(default_factory=list)  # where they run: off the tick's CPU when possible
     _threads_before: set[int] = field(default_factory=set, repr=False)
 
     @property
@@ -132,9 +135,9 @@ def prepare(opts: RealtimeOptions, role: str = "runtime") -> RealtimeReport:
     # 5 ms would let any other Python thread (an operator's Zenoh callback) hold up a tick for 2.5 periods
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
-        # RESET_ON_FORK: a child process (the log writer, the live feed) starts at normal priority, never
-        # above or beside the tick thread on its CPU
-        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(opts.priority + 1))
+        # plain FIFO here (RESET_ON_FORK would also reset the threads the build creates); a child process
+        # started during the build (the log writer, the live feed) leaves real time itself (leave_realtime)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.priority + 1))
         rep.policy, rep.priority = "SCHED_FIFO", opts.priority + 1
         rep.receive_priority = opts.priority + 1
     except OSError as e:
@@ -160,12 +163,19 @@ def enter_tick(opts: RealtimeOptions, rep: RealtimeReport) -> RealtimeReport:
     if rep.policy != "SCHED_FIFO":
         return rep
     me = threading.get_native_id()
+    # above the tick thread, but never on its CPU (when there is another): a receive thread kept busy (a
+    # packet storm, peers hammering a listener) then cannot starve the tick, whose watchdog would not run
+    others = set(range(os.cpu_count() or 1)) - set(rep.cpus) if len(rep.cpus) == 1 else set()
     for tid in sorted(_thread_ids() - rep._threads_before - {me}):
         try:
+            if others:
+                os.sched_setaffinity(tid, others)
             os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(rep.receive_priority))
             rep.receive_threads.append(_thread_name(tid))
         except (OSError, ProcessLookupError):  # a thread that has ended meanwhile
             pass
+    rep.receive_cpus = sorted(others) if others else list(rep.cpus)
+    # RESET_ON_FORK from now on: whatever this thread starts later runs at normal priority
     os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(opts.priority))
     rep.priority = opts.priority
     return rep

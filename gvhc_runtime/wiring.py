@@ -54,6 +54,7 @@ class RunOptions:
     require_realtime: bool = False
 
 
+LOST_STATE_S = 0.5  # the runtime's default (Runtime.lost_state_s)
 OPERATOR_LISTEN = "tcp/127.0.0.1:7448"  # --operator zenoh with no endpoint: loopback only
 
 
@@ -211,8 +212,10 @@ def build_run(opts: RunOptions) -> Run:
 
     robot = load_robot_config(opts.robot)
     if opts.watchdog_ticks is not None:
-        if opts.watchdog_ticks < 1:
-            raise ConfigError(f"--watchdog-ticks {opts.watchdog_ticks}: expected >= 1")
+        if not 1 <= opts.watchdog_ticks < round(LOST_STATE_S / opts.tick_dt):
+            raise ConfigError(f"--watchdog-ticks {opts.watchdog_ticks}: expected 1 .. "
+                              f"{round(LOST_STATE_S / opts.tick_dt) - 1} (it must fire before the robot counts as "
+                              f"lost after {LOST_STATE_S:g} s without state)")
         safety_cfg = robot.safety.model_copy(update={"watchdog_ticks": opts.watchdog_ticks})
         robot = robot.model_copy(update={"safety": safety_cfg})
     schedule = parse_schedule(opts.schedule)

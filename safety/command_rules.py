@@ -204,9 +204,11 @@ class QuickCommandCheck:
     def rules_needed(self) -> tuple[bool, bool, bool, bool]:
         """After ``ok`` said False: which of (rate, velocity, torque, joint limit) can change the command.
         A rule whose row passed returns None, unless an earlier rule changed what it reads: the rate limit
-        moves q (torque, joint limit), the velocity clamp moves dq (torque), the torque clamp moves q
-        (joint limit)."""
+        moves q (torque, joint limit), the velocity clamp moves dq (torque, and through it the joint limit),
+        the torque clamp moves q (joint limit)."""
         if not self._compared:  # ok() stopped before comparing: every rule runs
             return True, True, True, True
         rate, vel, torque, limit = self._ok.all(axis=1).tolist()
-        return not rate, not vel, not (rate and vel and torque), not (rate and torque and limit)
+        torque_needed = not (rate and vel and torque)
+        # the joint-limit clamp runs whenever the torque clamp does (a changed dq can make it move q)
+        return not rate, not vel, torque_needed, torque_needed or not limit

@@ -74,7 +74,7 @@ class StateSanity:
                 return Verdict(Level.DAMP, "motor_fault", "motor reports fault bits", joint_names(self.cfg, fault),
                                {"bits": float(int(st.motor_fault[fault][0]))})
         if st.motor_temp is not None:
-            hot = (st.motor_temp > self._tmax) & self._active
+            hot = ~(st.motor_temp <= self._tmax) & self._active  # a NaN reading is no reading: damp
             if hot.any():
                 return Verdict(Level.DAMP, "motor_temperature", f"motor at {float(st.motor_temp[hot].max()):.0f} C "
                                f"exceeds {self._tmax:.0f} C", joint_names(self.cfg, hot),
@@ -100,7 +100,7 @@ class FallDetector:
         if rate > self._max_rate:
             return Verdict(Level.DAMP, "base_rate", f"pelvis angular rate {rate:.1f} rad/s exceeds "
                            f"{self._max_rate:.1f} rad/s", values={"rate_rad_s": rate})
-        if st.base_height_m is not None and st.base_height_m < self._min_height:
+        if st.base_height_m is not None and not st.base_height_m >= self._min_height:  # NaN too
             return Verdict(Level.DAMP, "base_height", f"pelvis height {st.base_height_m:.2f} m below "
                            f"{self._min_height:.2f} m", values={"height_m": float(st.base_height_m)})
         return None
@@ -158,7 +158,7 @@ class QuickStateCheck:
             return False
         if gx * gx + gy * gy + gz * gz > self._rate2 * (1.0 - 1e-12):
             return False
-        if st.base_height_m is not None and st.base_height_m < self._min_height:
+        if st.base_height_m is not None and not st.base_height_m >= self._min_height:  # NaN too
             return False
         if st.motor_fault is not None:
             f = st.motor_fault if self._all_active else st.motor_fault[self._active]

@@ -56,9 +56,11 @@ def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
         "recv = os.sched_getparam(0).sched_priority\n"
         "import threading; ev = threading.Event(); th = threading.Thread(target=ev.wait, name='rx'); th.start()\n"
         "enter_tick(o, r)\n"
-        "rx = os.sched_getparam(th.native_id).sched_priority; ev.set(); th.join()\n"
+        "rx = os.sched_getparam(th.native_id).sched_priority; rx_cpus = sorted(os.sched_getaffinity(th.native_id))\n"
+        "ev.set(); th.join()\n"
         "print(json.dumps({'report': r.to_dict(), 'recv': recv, 'tick': os.sched_getparam(0).sched_priority,"
-        " 'policy': os.sched_getscheduler(0), 'cpus': sorted(os.sched_getaffinity(0)), 'rx': rx}))\n"
+        " 'policy': os.sched_getscheduler(0), 'cpus': sorted(os.sched_getaffinity(0)), 'rx': rx,"
+        " 'rx_cpus': rx_cpus}))\n"
     )
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
@@ -71,6 +73,8 @@ def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
     assert "SCHED_FIFO 30 (receive threads 31) on CPU 0, memory locked" == rep["line"]
     # a thread the build started (as Cyclone starts its receive threads) gets the receive priority
     assert got["rx"] == 31 and len(rep["receive_threads"]) == 1
+    if (os.cpu_count() or 1) > 1:  # above the tick thread, but never on its CPU
+        assert 0 not in got["rx_cpus"] and got["rx_cpus"] == rep["receive_cpus"]
 
 
 def test_a_refusal_is_one_line_with_the_fix_or_an_error_when_required():

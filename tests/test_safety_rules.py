@@ -151,3 +151,23 @@ def test_stream_verdicts_reach_the_loop_only_for_fresh_states():
     for _ in range(CFG.safety.frozen_tick_states + 1):
         d = layer.check_state(s, fresh=True)
     assert [v.code for v in d.verdicts] == ["frozen_tick"] and d.force == Mode.DAMP
+
+
+def test_a_velocity_clamp_that_makes_the_torque_clamp_move_q_still_ends_inside_the_limits():
+    # found by review: the fast path's rule selection once skipped the joint-limit clamp here
+    j = CFG.joint_names.index("left_wrist_pitch_joint")
+    soft_hi = CFG.q_upper[j] - CFG.safety.soft_limit_margin_rad
+    q = CFG.q_default.copy()
+    q[j] = soft_hi - 0.05
+    dq = np.zeros(N)
+    dq[j] = 1.4 * CFG.velocity_limit[j]  # allowed as a reading (velocity_limit_factor 1.5)
+    kp, kd = np.zeros(N), np.zeros(N)
+    kp[j], kd[j] = 20.0, 1.0
+    target = q.copy()
+    target[j] = soft_hi - 0.01
+    cmd = JointCommand(target, dq.copy(), np.zeros(N), kp, kd)
+    layer = SafetyLayer(CFG)
+    layer.filter(_state(q, dq), JointCommand(q.copy(), np.zeros(N), np.zeros(N), kp, kd), Mode.RUN)  # a reference
+    out, verdicts = filtered(layer, _state(q, dq), cmd)
+    assert out.q[j] <= soft_hi + 1e-12, (out.q[j], soft_hi)
+    assert "joint_limit" in [v.code for v in verdicts]
