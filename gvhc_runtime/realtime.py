@@ -11,8 +11,8 @@ creating thread's scheduling:
    and memory is locked.
 2. ``enter_tick``: after the build, the threads it started (Cyclone DDS's receive, event and delivery
    threads, which it creates with explicit SCHED_OTHER attributes; Zenoh's runtime) get ``priority + 1``
-   on the other CPUs, so an arriving state is taken at once but never at the tick thread's expense; the
-   main thread drops to ``priority``: it is the tick thread now.
+   on the tick's CPU, so an arriving state preempts the tick thread's final spin instead of waiting
+   behind it; the main thread drops to ``priority``: it is the tick thread now.
 
 The default priority (45) stays below the 50 at which a PREEMPT_RT kernel runs its interrupt threads, so
 the network card is never starved by a spinning control loop; any SCHED_FIFO priority beats every
@@ -163,18 +163,18 @@ def enter_tick(opts: RealtimeOptions, rep: RealtimeReport) -> RealtimeReport:
     if rep.policy != "SCHED_FIFO":
         return rep
     me = threading.get_native_id()
-    # above the tick thread, but never on its CPU (when there is another): a receive thread kept busy (a
-    # packet storm, peers hammering a listener) then cannot starve the tick, whose watchdog would not run
-    others = set(range(os.cpu_count() or 1)) - set(rep.cpus) if len(rep.cpus) == 1 else set()
+    # one above the tick thread, on its CPU: an arriving state is taken at once, even during the tick's
+    # final spin. Measured beside two CPU hogs on a 2-core VM (dry runs against the virtual G1): 5 of 6
+    # runs kept RUN to the end like this, 1 of 3 with the receive threads one below the tick, 1 of 3 with
+    # them above it on the other CPU (states late enough to trip the 3-tick watchdog). The price: a
+    # receive thread kept busy (a packet storm) delays the tick.
     for tid in sorted(_thread_ids() - rep._threads_before - {me}):
         try:
-            if others:
-                os.sched_setaffinity(tid, others)
             os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(rep.receive_priority))
             rep.receive_threads.append(_thread_name(tid))
         except (OSError, ProcessLookupError):  # a thread that has ended meanwhile
             pass
-    rep.receive_cpus = sorted(others) if others else list(rep.cpus)
+    rep.receive_cpus = list(rep.cpus)
     # RESET_ON_FORK from now on: whatever this thread starts later runs at normal priority
     os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(opts.priority))
     rep.priority = opts.priority

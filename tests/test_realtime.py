@@ -73,8 +73,7 @@ def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
     assert "SCHED_FIFO 30 (receive threads 31) on CPU 0, memory locked" == rep["line"]
     # a thread the build started (as Cyclone starts its receive threads) gets the receive priority
     assert got["rx"] == 31 and len(rep["receive_threads"]) == 1
-    if (os.cpu_count() or 1) > 1:  # above the tick thread, but never on its CPU
-        assert 0 not in got["rx_cpus"] and got["rx_cpus"] == rep["receive_cpus"]
+    assert got["rx_cpus"] == rep["receive_cpus"] == [0]  # on the tick's CPU, one above it
 
 
 def test_a_refusal_is_one_line_with_the_fix_or_an_error_when_required():
