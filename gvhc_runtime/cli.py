@@ -30,7 +30,8 @@ def cmd_run(a: argparse.Namespace) -> int:
         if not (math.isfinite(v) and v > 0):
             raise GvhcError(f"{flag} {v}: expected a finite number > 0")
 
-    from gvhc_runtime.wiring import RunOptions, WireOptions, build_run, parse_command
+    from controllers.velocity_command import parse_command
+    from gvhc_runtime.wiring import RunOptions, WireOptions, build_run
 
     wire = WireOptions(domain=a.domain, interface=a.interface, zenoh_mode=a.zenoh_mode, listen=tuple(a.listen or ()),
                        connect=tuple(a.connect or ()), arm=a.arm, observe=a.observe, shadow=a.shadow,

@@ -80,13 +80,6 @@ class WireOptions:
     preflight_rate_hz: float = 500.0
 
 
-def parse_command(items: list[str] | str | None) -> tuple[float, float, float]:
-    """``["vx=0.5", "wz=0.2"]`` or ``"vx=0.5,wz=0.2"`` -> (vx, vy, wz) (controllers/velocity_command.py)."""
-    from controllers.velocity_command import parse_command as parse
-
-    return parse(items)
-
-
 def check_command_range(cmd: tuple[float, float, float], policy: PolicyConfig) -> None:
     """--command must lie inside the policy's own range: a value outside it is an error, not a clamp."""
     lo, hi = policy.command.lo, policy.command.max

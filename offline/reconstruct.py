@@ -20,7 +20,6 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -179,16 +178,10 @@ def frames_rgb(video: Path) -> np.ndarray:
 
 
 def _npz_arrays(path: Path, keys: tuple[str, ...]) -> list[np.ndarray]:
-    """The arrays ``keys`` of an .npz file; a truncated, garbage or incomplete file is one line naming it."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in keys if k not in z.files]
-            if missing:
-                raise ReconstructError(f"{path}: no array {missing[0]!r} (has {', '.join(z.files) or 'none'}; "
-                                       f"expected {', '.join(keys)})")
-            return [z[k] for k in keys]
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise ReconstructError(f"{path}: not a readable .npz file ({type(e).__name__}: {e})") from None
+    from offline.backends.files import load_npz
+
+    arrays = load_npz(path, keys)
+    return [arrays[k] for k in keys]
 
 
 class _Inputs:

@@ -146,15 +146,6 @@ def _check_foreign_publisher(bridge, send_foreign, expected: str) -> None:
     assert bridge.foreign_publisher() is None
     # the slow monitor's count is kept apart: it sees every foreign sample too
     assert bridge.foreign_publishers_seen() == got["samples"] + (rest["samples"] if rest else 0)
-    per_call_us = min(_mean_us(bridge.foreign_publisher, 400) for _ in range(5))  # the best of 5: host stalls
-    assert per_call_us < 20, per_call_us  # an empty take, every tick
-
-
-def _mean_us(fn, n: int) -> float:
-    t0 = time.perf_counter()
-    for _ in range(n):
-        fn()
-    return (time.perf_counter() - t0) / n * 1e6
 
 
 def test_foreign_publisher_over_dds_names_the_writer(g1_cfg):

@@ -308,7 +308,7 @@ def test_a_runtime_ended_with_sigint_leaves_the_server_serving_limp(tmp_path):
         while read_status(status)["commands_applied"] < 300 and time.time() < deadline and run.poll() is None:
             time.sleep(0.05)
         armed = read_status(status)
-        ended_early = run.poll() is not None  # a host stall made it damp and exit on its own
+        ended_early = run.poll() is not None  # its watchdog damped and it exited on its own: reported below
         if not ended_early:
             run.send_signal(signal.SIGINT)  # Ctrl-C: the runtime damps, closes, and its writer is deleted
         _, run_err = run.communicate(timeout=30)

@@ -16,7 +16,8 @@ import numpy as np
 from offline.backends.base import BackendError, PointMaps, check_frames, check_masks, check_point_maps
 
 
-def _load(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+def load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` of an .npz file; missing, truncated, garbage or incomplete: one line naming it."""
     if not path.is_file():
         raise BackendError(f"{path}: missing (the files back-end reads {', '.join(keys)} from it)")
     try:
@@ -26,7 +27,7 @@ def _load(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
                 raise BackendError(f"{path}: no key {missing[0]!r} (has {', '.join(z.files) or 'nothing'}; "
                                    f"expected {', '.join(keys)})")
             return {k: z[k] for k in keys}
-    except (OSError, ValueError, zipfile.BadZipFile) as e:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         if isinstance(e, BackendError):
             raise
         raise BackendError(f"{path}: not a readable .npz file ({e})") from None
@@ -34,13 +35,13 @@ def _load(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
 
 def read_masks(path: Path, thw: tuple[int, int, int] | None = None) -> np.ndarray:
     """masks (T,H,W) bool from masks.npz; thw, when given, is the shape the video requires."""
-    m = _load(path, ("masks",))["masks"]
+    m = load_npz(path, ("masks",))["masks"]
     return check_masks(m, thw or (-1, -1, -1), str(path))
 
 
 def read_point_maps(geometry: Path, intrinsics: Path, thw: tuple[int, int, int] | None = None) -> PointMaps:
-    g = _load(geometry, ("points", "valid"))
-    K = _load(intrinsics, ("K",))["K"]
+    g = load_npz(geometry, ("points", "valid"))
+    K = load_npz(intrinsics, ("K",))["K"]
     if thw is None:
         if g["points"].ndim != 4:
             raise BackendError(f"{geometry}: key 'points' must be (T,H,W,3) float32, got {g['points'].dtype} "
