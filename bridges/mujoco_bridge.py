@@ -58,8 +58,6 @@ class MujocoBridge:
         self._qadr = self.idx.qpos_adr[act]
         self._vadr = self.idx.dof_adr[act]
         self._aid = self.idx.act_id[act]
-        self._effort = cfg.effort_limit[act].copy()
-        self._neg_effort = -self._effort
         # the command the motors currently apply (active joints only); starts limp
         na = int(act.sum())
         # rows q*, dq*, tau_ff, kp, kd: a packed command's layout, so write() is one copy
@@ -82,7 +80,9 @@ class MujocoBridge:
         self._gt = BasePose()
         self._vel_w = np.zeros(3)
         self._quat_inv = np.zeros(4)
-        self._tau = np.zeros(na)  # explicit PD scratch
+        self._ctrl = np.zeros(na)  # scratch for the affine actuators' ctrl
+        # every joint driven by actuator i = motor i: write() fills MuJoCo's arrays without a gather
+        self._direct = na == self.model.nu and bool(np.array_equal(self._aid, np.arange(na)))
         self._tmp = np.zeros(na)
         self._clock: Clock = _SimClock(self) if lockstep else WallClock()
         self._wall_offset: float | None = None
@@ -117,6 +117,7 @@ class MujocoBridge:
         mujoco.mj_forward(self.model, d)
         self._tick = 0
         self._steps = 0
+        self._load_motor_law()  # mj_resetData zeroed ctrl; the motors keep the last command
 
     # -- the contract ----------------------------------------------------------------------------------
     @property
@@ -163,23 +164,44 @@ class MujocoBridge:
 
     def write(self, cmd: JointCommand) -> None:
         """Copy the command into the motors' registers (cmd is not kept)."""
-        if self._all_active and self._pd is not None and cmd.packed is not None:
+        if self._all_active and cmd.packed is not None:
             np.copyto(self._pd, cmd.packed)
-            if self.opts.pd_model == "implicit":
-                bias = self.model.actuator_biasprm
-                bias[self._aid, 1] = -self._kp
-                bias[self._aid, 2] = -self._kd
-            return
-        a = self._act
-        self._q_des[:] = cmd.q[a]
-        self._dq_des[:] = cmd.dq[a]
-        self._tau_ff[:] = cmd.tau[a]
-        self._kp[:] = cmd.kp[a]
-        self._kd[:] = cmd.kd[a]
-        if self.opts.pd_model == "implicit":
+        else:
+            a = self._act
+            self._q_des[:] = cmd.q[a]
+            self._dq_des[:] = cmd.dq[a]
+            self._tau_ff[:] = cmd.tau[a]
+            self._kp[:] = cmd.kp[a]
+            self._kd[:] = cmd.kd[a]
+        self._load_motor_law()
+
+    def _load_motor_law(self) -> None:
+        """The motor law tau = kp (q* - q) + kd (dq* - dq) + tau_ff, clipped to the effort limit, as the
+        affine actuators' parameters: ctrl = kp q* + kd dq* + tau_ff, bias = (0, -kp, -kd), forcerange the
+        limit. MuJoCo then evaluates it every physics step in C, from the state at the start of the step
+        (what a Python PD before mj_step computed); the integrator decides whether the damping term is
+        explicit (Euler) or implicit (implicitfast)."""
+        if self._direct:  # actuators 0..n-1 in motor order: straight into MuJoCo's arrays
             bias = self.model.actuator_biasprm
-            bias[self._aid, 1] = -self._kp
-            bias[self._aid, 2] = -self._kd
+            np.negative(self._kp, out=bias[:, 1])
+            np.negative(self._kd, out=bias[:, 2])
+            c = self.data.ctrl
+            np.multiply(self._kp, self._q_des, out=c)
+            np.multiply(self._kd, self._dq_des, out=self._tmp)
+            c += self._tmp
+            c += self._tau_ff
+            return
+        bias = self.model.actuator_biasprm
+        np.negative(self._kp, out=self._tmp)
+        bias[self._aid, 1] = self._tmp
+        np.negative(self._kd, out=self._tmp)
+        bias[self._aid, 2] = self._tmp
+        c = self._ctrl
+        np.multiply(self._kp, self._q_des, out=c)
+        np.multiply(self._kd, self._dq_des, out=self._tmp)
+        c += self._tmp
+        c += self._tau_ff
+        self.data.ctrl[self._aid] = c
 
     def ground_truth(self) -> BasePose:
         """The pelvis pose and body-frame velocity now: one BasePose, refilled each call."""
@@ -197,23 +219,8 @@ class MujocoBridge:
 
     # -- physics ------------------------------------------------------------------------------------------
     def step(self) -> None:
-        """One physics step with the motor law of the current command."""
-        d = self.data
-        if self.opts.pd_model == "explicit":
-            tau, tmp = self._tau, self._tmp
-            d.qpos.take(self._qadr, out=tau)
-            np.subtract(self._q_des, tau, out=tau)
-            np.multiply(tau, self._kp, out=tau)
-            d.qvel.take(self._vadr, out=tmp)
-            np.subtract(self._dq_des, tmp, out=tmp)
-            np.multiply(tmp, self._kd, out=tmp)
-            tau += tmp
-            tau += self._tau_ff
-            np.clip(tau, self._neg_effort, self._effort, out=tau)
-            d.ctrl[self._aid] = tau
-        else:
-            d.ctrl[self._aid] = self._kp * self._q_des + self._kd * self._dq_des + self._tau_ff
-        mujoco.mj_step(self.model, d)
+        """One physics step with the motor law of the current command (loaded into the actuators by write)."""
+        mujoco.mj_step(self.model, self.data)
         self._steps += 1
 
     def step_until(self, t: float) -> None:

@@ -63,13 +63,9 @@ def apply_model_factors(bridge, values: dict) -> None:
         m.body_ipos[torso, 0] += dx
     s = float(values.get("motor_strength", 1.0))
     if s != 1.0:
-        if bridge.opts.pd_model == "explicit":
-            # the explicit law's torque (clipped to the nominal limit) times s: torque and limit both scale
-            m.actuator_gear[aid, 0] *= s
-        else:
-            # a gear would also scale the joint position in the implicit bias, so the command is scaled
-            # instead (PerturbedBridge's strength) and the force range is the weaker or stronger limit
-            m.actuator_forcerange[aid] *= s
+        # a gear would also scale the joint position the actuators' bias reads, so the command is scaled
+        # instead (PerturbedBridge's strength) and the force range is the weaker or stronger limit
+        m.actuator_forcerange[aid] *= s
     mujoco.mj_setConst(m, bridge.data)
 
 
@@ -99,7 +95,8 @@ class PerturbedBridge:
 
     obs_delay_ticks: a state is delivered this many reads after it was measured; act_delay_ticks: a
     command reaches the inner bridge this many writes after it was sent (the motors keep the one before).
-    strength: kp, kd and tau of every command times this (the implicit PD's motor strength).
+    strength: kp, kd and tau of every command times this (the motor strength; apply_physics scales the
+    force range with it).
     pushes: (start_s, end_s, force_w (3,) N) on ``push_body``; overlapping pushes add up. (FaultyBridge
     applies each push in turn, so of several pushes on one body only the last in its list acts.)"""
 

@@ -265,7 +265,7 @@ def run_scenario(spec: CheckSpec, sc: Scenario) -> ScenarioResult:
         wrapped = PerturbedBridge(sim, noise=noise, rng=np.random.default_rng(p.noise_seed),
                                   obs_delay_ticks=ticks(v.get("obs_latency_ms", 0.0)),
                                   act_delay_ticks=ticks(v.get("action_latency_ms", 0.0)),
-                                  strength=strength if opts.pd_model == "implicit" else 1.0,
+                                  strength=strength,
                                   pushes=[(t, t + PUSH_S, np.array([fx, fy, 0.0])) for t, fx, fy in p.pushes],
                                   push_body=run.robot.base_body)
         rt = run.runtime

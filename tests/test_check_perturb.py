@@ -57,7 +57,7 @@ def test_motor_strength_scales_torque_and_limit(g1_cfg, pd_model):
         sim = MujocoBridge(g1_cfg, SimOptions(pd_model=pd_model))
         apply_model_factors(sim, {"motor_strength": s})
         sim.reset()
-        b = PerturbedBridge(sim, strength=s if pd_model == "implicit" else 1.0)
+        b = PerturbedBridge(sim, strength=s)
         b.write(_hold(g1_cfg, kp=2000.0))  # saturates every motor
         sim.step()
         vadr = sim.idx.dof_adr
@@ -134,3 +134,30 @@ def test_command_sequences_and_factor_table():
     assert "terrain" not in {f.name for f in select_factors(None, with_scene=False)}
     lat = next(f for f in FACTORS if f.name == "obs_latency_ms")
     assert lat.grid("high", 4) == [24.0, 50.0, 76.0, 100.0]  # whole ticks
+
+
+def test_the_motor_law_is_the_g1_pd_clipped_to_the_effort_limit(g1_cfg):
+    """The explicit law tau = kp (q* - q) + kd (dq* - dq) + tau_ff, clipped, evaluated by MuJoCo's actuators
+    from the state at the start of each physics step; a later write changes it, a reset keeps it."""
+    rng = np.random.default_rng(3)
+    sim = MujocoBridge(g1_cfg, SimOptions())
+    vadr, qadr = sim.idx.dof_adr, sim.idx.qpos_adr
+    for step in range(3):
+        cmd = JointCommand.zero_torque(g1_cfg.n)
+        cmd.q[:] = g1_cfg.q_default + rng.normal(0.0, 0.2, g1_cfg.n)
+        cmd.dq[:] = rng.normal(0.0, 1.0, g1_cfg.n)
+        cmd.tau[:] = rng.normal(0.0, 3.0, g1_cfg.n)
+        cmd.kp[:] = rng.uniform(0.0, 400.0 if step == 1 else 80.0, g1_cfg.n)  # step 1 saturates some motors
+        cmd.kd[:] = rng.uniform(0.0, 5.0, g1_cfg.n)
+        sim.write(cmd)
+        for _ in range(2):
+            q, dq = sim.data.qpos[qadr].copy(), sim.data.qvel[vadr].copy()
+            sim.step()
+            law = cmd.kp * (cmd.q - q) + cmd.kd * (cmd.dq - dq) + cmd.tau
+            want = np.clip(law, -g1_cfg.effort_limit, g1_cfg.effort_limit)
+            assert np.allclose(sim.data.qfrc_actuator[vadr], want, rtol=1e-9, atol=1e-9)
+    sim.reset()
+    q, dq = sim.data.qpos[qadr].copy(), sim.data.qvel[vadr].copy()
+    sim.step()
+    law = np.clip(cmd.kp * (cmd.q - q) + cmd.kd * (cmd.dq - dq) + cmd.tau, -g1_cfg.effort_limit, g1_cfg.effort_limit)
+    assert np.allclose(sim.data.qfrc_actuator[vadr], law, rtol=1e-9, atol=1e-9)
