@@ -24,10 +24,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.timing import timeit  # noqa: E402
 
-from bridges import can_mit as mit
-from bridges.can_bridge import CanBridge, load_can_config
-from bridges.can_sim_motor import SimMotor
-from gvhc_runtime.records import JointCommand
+from gvhc.bridges import can_mit as mit
+from gvhc.bridges.can_bridge import CanBridge, load_can_config
+from gvhc.bridges.can_sim_motor import SimMotor
+from gvhc.runtime.records import JointCommand
 
 ROOT = Path(__file__).resolve().parents[1]
 R = mit.MitRanges(-12.5, 12.5, -50.0, 50.0, 500.0, 5.0, -18.0, 18.0)

@@ -17,9 +17,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from robustness.executor import ProcessExecutor  # noqa: E402
-from robustness.run_scenario import load_spec  # noqa: E402
-from robustness.scenarios import random_scenarios  # noqa: E402
+from gvhc.robustness.executor import ProcessExecutor  # noqa: E402
+from gvhc.robustness.run_scenario import load_spec  # noqa: E402
+from gvhc.robustness.scenarios import random_scenarios  # noqa: E402
 
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
 

@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import websockets
 
-from gvhc_runtime.log_writer import Layout, McapLogWriter
-from gvhc_runtime.records import BasePose, JointCommand, Mode, RobotState
-from gvhc_runtime.wiring import RunOptions, build_run
-from replay.live_feed import LiveFeed
-from replay.live_view import SUBPROTOCOL
+from gvhc.runtime.log_writer import Layout, McapLogWriter
+from gvhc.runtime.records import BasePose, JointCommand, Mode, RobotState
+from gvhc.deploy.wiring import RunOptions, build_run
+from gvhc.replay.live_feed import LiveFeed
+from gvhc.replay.live_view import SUBPROTOCOL
 
 ROOT = Path(__file__).resolve().parents[1]
 N, N_OBS, N_ACT, N_REC = 29, 47, 12, 128

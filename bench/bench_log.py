@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-from gvhc_runtime.log_reader import read_log
-from gvhc_runtime.log_writer import McapLogWriter
-from gvhc_runtime.records import BasePose, JointCommand, Mode, RobotState
+from gvhc.runtime.log_reader import read_log
+from gvhc.runtime.log_writer import McapLogWriter
+from gvhc.runtime.records import BasePose, JointCommand, Mode, RobotState
 
 N_MOTOR, N_OBS, N_ACTION = 29, 47, 12
 PACED_POOL = 64  # the paced run's ticks stay in cache, as a state the bridge has just written does

@@ -33,7 +33,7 @@ GOALS = {  # (key, bound, "<" or ">") per case kind
 
 
 def gvhc(*args: str) -> subprocess.CompletedProcess:
-    p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", *args], cwd=ROOT, capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "gvhc.app.cli", *args], cwd=ROOT, capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(f"gvhc {' '.join(args)} failed:\n{p.stderr[-2000:]}")
     return p

@@ -32,11 +32,11 @@ import time
 
 import numpy as np
 
-from gvhc_runtime.records import JointCommand, Mode, RobotState
-from gvhc_runtime.robot_config import load_robot_config
-from safety.osqp_filter import OsqpFilter
-from safety.pin_model import PinModel
-from safety.verdict import Level
+from gvhc.runtime.records import JointCommand, Mode, RobotState
+from gvhc.runtime.robot_config import load_robot_config
+from gvhc.safety.osqp_filter import OsqpFilter
+from gvhc.safety.pin_model import PinModel
+from gvhc.safety.verdict import Level
 
 DT = 0.002
 

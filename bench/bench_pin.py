@@ -17,9 +17,9 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
-from gvhc_runtime.robot_config import load_robot_config
-from safety.pin_model import PinModel
-from safety.support import support_margin
+from gvhc.runtime.robot_config import load_robot_config
+from gvhc.safety.pin_model import PinModel
+from gvhc.safety.support import support_margin
 
 POOL = 64
 

@@ -23,7 +23,7 @@ KEYS = ("ate_m", "rpe_trans_m", "rpe_rot_deg", "gravity_err_deg", "scale_err_rel
 
 
 def gvhc(*args: str) -> None:
-    subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", *args], cwd=ROOT, check=True)
+    subprocess.run([sys.executable, "-m", "gvhc.app.cli", *args], cwd=ROOT, check=True)
 
 
 def main() -> int:

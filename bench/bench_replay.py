@@ -16,12 +16,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from gvhc_runtime.log_reader import read_log
-from replay.policy_check import check_policy
-from replay.report import write_report
-from replay.run_meta import run_meta
-from replay.sim_check import check_sim
-from replay.state_play import play_states
+from gvhc.runtime.log_reader import read_log
+from gvhc.replay.policy_check import check_policy
+from gvhc.replay.report import write_report
+from gvhc.replay.run_meta import run_meta
+from gvhc.replay.sim_check import check_sim
+from gvhc.replay.state_play import play_states
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,7 +43,7 @@ def main() -> None:
     a = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         log_path = Path(tmp) / "run.mcap"
-        subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--lockstep", "--duration", str(a.seconds),
+        subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--lockstep", "--duration", str(a.seconds),
                         "--policy", str(ROOT / "policies" / "unitree_rl_gym_g1.onnx"), "--command", "vx=0.5",
                         "--schedule", "stand@0,run@2", "--log", str(log_path), "--no-status"],
                        cwd=ROOT, check=True, stdout=subprocess.DEVNULL)

@@ -28,10 +28,10 @@ sys.path.insert(0, str(ROOT))
 
 
 def echo(kind: str, arg: str, seconds: float, objects: bool) -> None:
-    from bridges.transport import open_transport
-    from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec, \
+    from gvhc.bridges.transport import open_transport
+    from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec, \
         crc_ok, lowcmd_to_command, make_lowstate  # fmt: skip
-    from gvhc_runtime.records import JointCommand, RobotState
+    from gvhc.runtime.records import JointCommand, RobotState
 
     tr = open_transport(kind, domain=int(arg) if kind == "dds" else 0, listen=(arg,) if kind == "zenoh" else ())
     state = RobotState.zeros(29)
@@ -62,10 +62,10 @@ def echo(kind: str, arg: str, seconds: float, objects: bool) -> None:
 
 
 def round_trip(kind: str, n: int, objects: bool) -> np.ndarray:
-    from bridges.transport import open_transport
-    from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec, \
+    from gvhc.bridges.transport import open_transport
+    from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec, \
         crc_ok, lowstate_to_state, make_lowcmd  # fmt: skip
-    from gvhc_runtime.records import JointCommand
+    from gvhc.runtime.records import JointCommand
 
     with __import__("socket").socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -115,12 +115,12 @@ def lateness(seconds: float) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         dom = str(160 + os.getpid() % 50)
         status = Path(tmp) / "vg.json"
-        server = subprocess.Popen([sys.executable, "-m", "gvhc_runtime.cli", "sim-server", "--domain", dom,
+        server = subprocess.Popen([sys.executable, "-m", "gvhc.app.cli", "sim-server", "--domain", dom,
                                    "--duration", str(seconds + 15), "--status-json", str(status)], cwd=ROOT,
                                   stderr=subprocess.DEVNULL)
         time.sleep(2.0)
         summary = Path(tmp) / "s.json"
-        subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--bridge", "dds", "--domain", dom, "--arm",
+        subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--bridge", "dds", "--domain", dom, "--arm",
                         "--duration", str(seconds), "--schedule", "stand@0", "--watchdog-ticks", "50",
                         "--summary-json", str(summary), "--no-status"], cwd=ROOT, capture_output=True)
         server.terminate()

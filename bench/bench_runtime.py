@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.bare_loop import bare_walk  # noqa: E402
-from gvhc_runtime.onnx_policy import OnnxPolicy  # noqa: E402
+from gvhc.runtime.onnx_policy import OnnxPolicy  # noqa: E402
 
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
 
@@ -27,7 +27,7 @@ POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
 def gvhc_run(seconds: float, log: Path | None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         summary = Path(tmp) / "s.json"
-        cmd = [sys.executable, "-m", "gvhc_runtime.cli", "run", "--policy", str(POLICY), "--command", "vx=0.5",
+        cmd = [sys.executable, "-m", "gvhc.app.cli", "run", "--policy", str(POLICY), "--command", "vx=0.5",
                "--duration", str(seconds + 2), "--schedule", "stand@0,run@2", "--lockstep", "--no-status",
                "--summary-json", str(summary)]
         if log is not None:

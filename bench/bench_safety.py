@@ -18,8 +18,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gvhc_runtime.records import Mode  # noqa: E402
-from gvhc_runtime.wiring import RunOptions, build_run  # noqa: E402
+from gvhc.runtime.records import Mode  # noqa: E402
+from gvhc.deploy.wiring import RunOptions, build_run  # noqa: E402
 
 
 class _Keep:
@@ -37,10 +37,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--iters", type=int, default=5000)
     a = ap.parse_args()
-    run = build_run(RunOptions(policy=ROOT / "policies" / "unitree_rl_gym_g1.onnx", command=(0.5, 0, 0),
-                               schedule="stand@0,run@2"))
     keep = _Keep()
-    run.runtime.log = keep
+    run = build_run(RunOptions(policy=ROOT / "policies" / "unitree_rl_gym_g1.onnx", command=(0.5, 0, 0),
+                               schedule="stand@0,run@2"), log=keep)
     run.runtime.run(2.0 + a.iters * 0.002)
     safety = run.runtime.safety
     pairs = [p for p in keep.pairs if p[2] == Mode.RUN][: a.iters]

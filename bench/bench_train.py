@@ -27,9 +27,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from offline.train.config import TrainConfig  # noqa: E402
-from offline.train.easy_reference import stepping_in_place  # noqa: E402
-from offline.train.env import TrackingEnv  # noqa: E402
+from gvhc.offline.train.config import TrainConfig  # noqa: E402
+from gvhc.offline.train.easy_reference import stepping_in_place  # noqa: E402
+from gvhc.offline.train.env import TrackingEnv  # noqa: E402
 
 
 def env_speed(reference: Path, scene: Path | None, num_envs: int = 256, steps: int = 20, repeats: int = 3) -> float:
@@ -77,7 +77,7 @@ def main() -> int:
             print(f"no reconstructed scene at {scene}: run `make demo` first for the scene figure")
         if a.speed_only:
             return 0
-        from offline.train.train import train
+        from gvhc.offline.train.train import train
 
         t = time.perf_counter()
         ck = train(easy, 1_000_000, replace(TrainConfig(), num_envs=a.num_envs), scene=None, out=easy / "train",
@@ -89,8 +89,8 @@ def main() -> int:
         result["train"] = info
     else:
         ck = a.checkpoint
-    from offline.train.evaluate import evaluate_policy
-    from offline.train.export import export_policy
+    from gvhc.offline.train.evaluate import evaluate_policy
+    from gvhc.offline.train.export import export_policy
 
     onnx_path = export_policy(ck, a.out / "policy.onnx")
     ev = evaluate_policy(onnx_path, a.out / "eval")

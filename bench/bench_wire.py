@@ -20,9 +20,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.timing import timeit  # noqa: E402
 
-from bridges import unitree_hg as hg
-from bridges.crc import crc32_words
-from gvhc_runtime.records import JointCommand, RobotState
+from gvhc.bridges import unitree_hg as hg
+from gvhc.bridges.crc import crc32_words
+from gvhc.runtime.records import JointCommand, RobotState
 
 
 def bitloop_crc(data: bytes) -> int:

@@ -31,11 +31,11 @@ import can
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from bridges import can_mit as mit
-from gvhc_runtime.clock import WallClock
-from gvhc_runtime.errors import BridgeError
-from gvhc_runtime.records import BasePose, JointCommand, RobotState
-from gvhc_runtime.robot_config import load_validated
+from gvhc.bridges import can_mit as mit
+from gvhc.runtime.clock import WallClock
+from gvhc.runtime.errors import BridgeError
+from gvhc.runtime.records import BasePose, JointCommand, RobotState
+from gvhc.runtime.robot_config import load_validated
 
 FAULT_NO_REPLY = 1 << 8  # above the motor's own 8-bit error code
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import can
 
-from bridges import can_mit as mit
+from gvhc.bridges import can_mit as mit
 
 
 @dataclass(slots=True)

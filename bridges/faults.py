@@ -10,9 +10,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gvhc_runtime.bridge import Bridge
-from gvhc_runtime.clock import Clock
-from gvhc_runtime.records import BasePose, JointCommand, RobotState
+from gvhc.runtime.contracts import Bridge, SimBridge
+from gvhc.runtime.contracts import Clock
+from gvhc.runtime.records import BasePose, JointCommand, RobotState
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,7 +47,10 @@ class Push:
 
 
 class FaultyBridge:
-    def __init__(self, inner: Bridge, *, dropouts: list[StateDropout] | None = None,
+    """The bridge contract around another bridge, with faults injected. It is a Bridge and nothing more: a
+    tool that needs the simulator's extras keeps the simulator itself (a SimBridge); pushes need one."""
+
+    def __init__(self, inner: Bridge | SimBridge, *, dropouts: list[StateDropout] | None = None,
                  corruptions: list[StateCorruption] | None = None, pushes: list[Push] | None = None) -> None:
         self.inner = inner
         self.dropouts = list(dropouts or [])
@@ -69,7 +72,7 @@ class FaultyBridge:
             if on:
                 f += np.asarray(p.force_w, dtype=np.float64)
         for body, force in total.items():
-            self.inner.apply_force(body, force)  # type: ignore[attr-defined]
+            self.inner.apply_force(body, force)  # type: ignore[union-attr]
 
     def read(self) -> RobotState | None:
         t = self.inner.clock.now()
@@ -93,6 +96,3 @@ class FaultyBridge:
 
     def close(self) -> None:
         self.inner.close()
-
-    def __getattr__(self, name: str):  # sim extras (model, data, sim_time) of the wrapped bridge
-        return getattr(self.inner, name)

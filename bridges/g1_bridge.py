@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from bridges.sim_messages import TOPIC_GROUND_TRUTH, GroundTruth_, ground_truth_from_cdr
-from bridges.transport import Transport
-from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec
-from gvhc_runtime.clock import Clock, WallClock
-from gvhc_runtime.errors import BridgeError
-from gvhc_runtime.records import BasePose, JointCommand, RobotState
-from gvhc_runtime.robot_config import RobotConfig
+from gvhc.bridges.sim_messages import TOPIC_GROUND_TRUTH, GroundTruth_, ground_truth_from_cdr
+from gvhc.bridges.transport import Transport
+from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec
+from gvhc.runtime.clock import WallClock
+from gvhc.runtime.contracts import Clock
+from gvhc.runtime.errors import BridgeError
+from gvhc.runtime.records import BasePose, JointCommand, RobotState
+from gvhc.runtime.robot_config import RobotConfig
 
 
 class G1Bridge:

@@ -13,11 +13,12 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from bridges.mujoco_model import SimOptions, build_model, standing_height
-from gvhc_runtime.clock import Clock, WallClock
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.records import BasePose, JointCommand, RobotState
-from gvhc_runtime.robot_config import RobotConfig
+from gvhc.bridges.mujoco_model import SimOptions, build_model, standing_height
+from gvhc.runtime.clock import WallClock
+from gvhc.runtime.contracts import Clock
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.records import BasePose, JointCommand, RobotState
+from gvhc.runtime.robot_config import RobotConfig
 
 InitialPose = Literal["default", "zero"]
 _NO_REMOTE = bytes(40)
@@ -58,6 +59,8 @@ class MujocoBridge:
         self._qadr = self.idx.qpos_adr[act]
         self._vadr = self.idx.dof_adr[act]
         self._aid = self.idx.act_id[act]
+        self._effort = cfg.effort_limit[act].copy()
+        self._neg_effort = -self._effort
         # the command the motors currently apply (active joints only); starts limp
         na = int(act.sum())
         # rows q*, dq*, tau_ff, kp, kd: a packed command's layout, so write() is one copy
@@ -80,16 +83,14 @@ class MujocoBridge:
         self._gt = BasePose()
         self._vel_w = np.zeros(3)
         self._quat_inv = np.zeros(4)
-        self._ctrl = np.zeros(na)  # scratch for the affine actuators' ctrl
-        # every joint driven by actuator i = motor i: write() fills MuJoCo's arrays without a gather
-        self._direct = na == self.model.nu and bool(np.array_equal(self._aid, np.arange(na)))
+        self._tau = np.zeros(na)  # explicit PD scratch
         self._tmp = np.zeros(na)
         self._clock: Clock = _SimClock(self) if lockstep else WallClock()
         self._wall_offset: float | None = None
         self.lockstep = lockstep
         self._start = None
         if self.opts.scene is not None:
-            from bridges.scene_file import load_scene
+            from gvhc.bridges.scene_file import load_scene
 
             self._start = load_scene(self.opts.scene)
         self.reset(initial_pose)
@@ -117,7 +118,6 @@ class MujocoBridge:
         mujoco.mj_forward(self.model, d)
         self._tick = 0
         self._steps = 0
-        self._load_motor_law()  # mj_resetData zeroed ctrl; the motors keep the last command
 
     # -- the contract ----------------------------------------------------------------------------------
     @property
@@ -164,44 +164,23 @@ class MujocoBridge:
 
     def write(self, cmd: JointCommand) -> None:
         """Copy the command into the motors' registers (cmd is not kept)."""
-        if self._all_active and cmd.packed is not None:
+        if self._all_active and self._pd is not None and cmd.packed is not None:
             np.copyto(self._pd, cmd.packed)
-        else:
-            a = self._act
-            self._q_des[:] = cmd.q[a]
-            self._dq_des[:] = cmd.dq[a]
-            self._tau_ff[:] = cmd.tau[a]
-            self._kp[:] = cmd.kp[a]
-            self._kd[:] = cmd.kd[a]
-        self._load_motor_law()
-
-    def _load_motor_law(self) -> None:
-        """The motor law tau = kp (q* - q) + kd (dq* - dq) + tau_ff, clipped to the effort limit, as the
-        affine actuators' parameters: ctrl = kp q* + kd dq* + tau_ff, bias = (0, -kp, -kd), forcerange the
-        limit. MuJoCo then evaluates it every physics step in C, from the state at the start of the step
-        (what a Python PD before mj_step computed); the integrator decides whether the damping term is
-        explicit (Euler) or implicit (implicitfast)."""
-        if self._direct:  # actuators 0..n-1 in motor order: straight into MuJoCo's arrays
-            bias = self.model.actuator_biasprm
-            np.negative(self._kp, out=bias[:, 1])
-            np.negative(self._kd, out=bias[:, 2])
-            c = self.data.ctrl
-            np.multiply(self._kp, self._q_des, out=c)
-            np.multiply(self._kd, self._dq_des, out=self._tmp)
-            c += self._tmp
-            c += self._tau_ff
+            if self.opts.pd_model == "implicit":
+                bias = self.model.actuator_biasprm
+                bias[self._aid, 1] = -self._kp
+                bias[self._aid, 2] = -self._kd
             return
-        bias = self.model.actuator_biasprm
-        np.negative(self._kp, out=self._tmp)
-        bias[self._aid, 1] = self._tmp
-        np.negative(self._kd, out=self._tmp)
-        bias[self._aid, 2] = self._tmp
-        c = self._ctrl
-        np.multiply(self._kp, self._q_des, out=c)
-        np.multiply(self._kd, self._dq_des, out=self._tmp)
-        c += self._tmp
-        c += self._tau_ff
-        self.data.ctrl[self._aid] = c
+        a = self._act
+        self._q_des[:] = cmd.q[a]
+        self._dq_des[:] = cmd.dq[a]
+        self._tau_ff[:] = cmd.tau[a]
+        self._kp[:] = cmd.kp[a]
+        self._kd[:] = cmd.kd[a]
+        if self.opts.pd_model == "implicit":
+            bias = self.model.actuator_biasprm
+            bias[self._aid, 1] = -self._kp
+            bias[self._aid, 2] = -self._kd
 
     def ground_truth(self) -> BasePose:
         """The pelvis pose and body-frame velocity now: one BasePose, refilled each call."""
@@ -219,8 +198,23 @@ class MujocoBridge:
 
     # -- physics ------------------------------------------------------------------------------------------
     def step(self) -> None:
-        """One physics step with the motor law of the current command (loaded into the actuators by write)."""
-        mujoco.mj_step(self.model, self.data)
+        """One physics step with the motor law of the current command."""
+        d = self.data
+        if self.opts.pd_model == "explicit":
+            tau, tmp = self._tau, self._tmp
+            d.qpos.take(self._qadr, out=tau)
+            np.subtract(self._q_des, tau, out=tau)
+            np.multiply(tau, self._kp, out=tau)
+            d.qvel.take(self._vadr, out=tmp)
+            np.subtract(self._dq_des, tmp, out=tmp)
+            np.multiply(tmp, self._kd, out=tmp)
+            tau += tmp
+            tau += self._tau_ff
+            np.clip(tau, self._neg_effort, self._effort, out=tau)
+            d.ctrl[self._aid] = tau
+        else:
+            d.ctrl[self._aid] = self._kp * self._q_des + self._kd * self._dq_des + self._tau_ff
+        mujoco.mj_step(self.model, d)
         self._steps += 1
 
     def step_until(self, t: float) -> None:

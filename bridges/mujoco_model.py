@@ -16,9 +16,9 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from gvhc_runtime.assets import mjcf_path
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.robot_config import RobotConfig
+from gvhc.runtime.assets import mjcf_path
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.robot_config import RobotConfig
 
 PdModel = Literal["explicit", "implicit"]
 IMU_QUAT, IMU_GYRO, IMU_ACC = "gvhc_imu_quat", "gvhc_imu_gyro", "gvhc_imu_acc"
@@ -109,7 +109,7 @@ def build_spec(cfg: RobotConfig, opts: SimOptions) -> mujoco.MjSpec:
         floor.rgba = [0.35, 0.4, 0.45, 1]
         floor.priority = 1  # MuJoCo takes the higher-priority geom's friction: the floor's decides
     if opts.scene is not None:
-        from bridges.scene_file import attach_terrain, load_scene
+        from gvhc.bridges.scene_file import attach_terrain, load_scene
 
         attach_terrain(spec, load_scene(opts.scene))
     light = spec.worldbody.add_light()

@@ -17,9 +17,9 @@ from typing import TextIO
 
 import numpy as np
 
-from controllers.velocity_command import VelocityCommand
-from gvhc_runtime.loop import Machine
-from gvhc_runtime.records import Mode, RobotState
+from gvhc.controllers.velocity_command import VelocityCommand
+from gvhc.runtime.contracts import Machine
+from gvhc.runtime.records import Mode, RobotState
 
 KEY_VELOCITY = "gvhc/operator/velocity"
 KEY_MODE = "gvhc/operator/mode"

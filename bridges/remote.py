@@ -15,8 +15,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, fields
 
-from gvhc_runtime.errors import BridgeError
-from gvhc_runtime.records import REMOTE_BYTES
+from gvhc.runtime.errors import BridgeError
+from gvhc.runtime.records import REMOTE_BYTES
 
 # bit order of the u16 button word, bit 0 first
 BUTTONS: tuple[str, ...] = ("R1", "L1", "Start", "Select", "R2", "L2", "F1", "F2",

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from bridges.remote import RemoteEdges
-from controllers.velocity_command import VelocityCommand
-from gvhc_runtime.loop import Machine
-from gvhc_runtime.records import Mode, RobotState
+from gvhc.bridges.remote import RemoteEdges
+from gvhc.controllers.velocity_command import VelocityCommand
+from gvhc.runtime.contracts import Machine
+from gvhc.runtime.records import Mode, RobotState
 
 
 class RemoteOperator:

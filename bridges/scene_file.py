@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import ConfigError
+from gvhc.runtime.errors import ConfigError
 
 START_FRAME = "g1_start"
 

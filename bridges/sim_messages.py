@@ -15,8 +15,8 @@ import cyclonedds.idl.annotations as annotate
 import cyclonedds.idl.types as types
 import numpy as np
 
-from gvhc_runtime.errors import BridgeError
-from gvhc_runtime.records import BasePose
+from gvhc.runtime.errors import BridgeError
+from gvhc.runtime.records import BasePose
 
 TOPIC_GROUND_TRUTH = "gvhc/sim/ground_truth"
 KEY_REMOTE = "gvhc/sim/remote"  # Zenoh key: 40 remote bytes the virtual G1 reports as its wireless remote

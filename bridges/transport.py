@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Literal, Protocol
 
-from gvhc_runtime.errors import BridgeError, ConfigError
+from gvhc.runtime.errors import BridgeError, ConfigError
 
 Mode = Literal["peer", "client"]
 Discovery = Literal["multicast", "unicast"]

@@ -55,9 +55,9 @@ import numpy as np
 from cyclonedds.idl._support import Endianness
 from cyclonedds.internal import InvalidSample
 
-from bridges.crc import crc32_words, crc32_words_be
-from gvhc_runtime.errors import BridgeError, ConfigError
-from gvhc_runtime.records import REMOTE_BYTES, JointCommand, RobotState
+from gvhc.bridges.crc import crc32_words, crc32_words_be
+from gvhc.runtime.errors import BridgeError, ConfigError
+from gvhc.runtime.records import REMOTE_BYTES, JointCommand, RobotState
 
 N_SLOTS = 35  # motor slots in LowCmd_ / LowState_ (the G1 uses 29, or 23)
 LOWCMD_SIZE = 1004  # bytes, C layout (what the CRC covers, minus the last word)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gvhc_runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
+from gvhc.runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
 
 
 class PassiveController:

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from controllers.base import Controller
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.records import JointCommand, Mode, RobotState, StepInfo
+from gvhc.runtime.contracts import Controller
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.records import JointCommand, Mode, RobotState, StepInfo
 
 # which operator requests are honoured from each mode (DAMP and ESTOP are always allowed)
 _ALLOWED: dict[Mode, set[Mode]] = {

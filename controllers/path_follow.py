@@ -20,9 +20,9 @@ from typing import Callable
 
 import numpy as np
 
-from controllers.velocity_command import VelocityCommand
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.records import BasePose, Mode, RobotState
+from gvhc.controllers.velocity_command import VelocityCommand
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.records import BasePose, Mode, RobotState
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.smoothing import RuckigSmoother
-from controllers.velocity_command import VelocityCommand
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.observations import ObsContext, ObservationBuilder, quat_yaw, yaw_rotate
-from gvhc_runtime.onnx_policy import OnnxPolicy
-from gvhc_runtime.policy_config import PolicyConfig
-from gvhc_runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
-from gvhc_runtime.robot_config import RobotConfig
+from gvhc.controllers.smoothing import RuckigSmoother
+from gvhc.controllers.velocity_command import VelocityCommand
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.observations import ObsContext, ObservationBuilder, quat_yaw, yaw_rotate
+from gvhc.runtime.onnx_policy import OnnxPolicy
+from gvhc.runtime.policy_config import PolicyConfig
+from gvhc.runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
+from gvhc.runtime.robot_config import RobotConfig
 
 
 def decimation_for(policy_dt: float, tick_dt: float) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from ruckig import InputParameter, OutputParameter, Result, Ruckig
 
-from gvhc_runtime.policy_config import SmoothingConfig
+from gvhc.runtime.policy_config import SmoothingConfig
 
 
 class RuckigSmoother:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from ruckig import InputParameter, OutputParameter, Result, Ruckig
 
-from gvhc_runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
-from gvhc_runtime.robot_config import StandConfig
+from gvhc.runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
+from gvhc.runtime.robot_config import StandConfig
 
 
 class StandController:

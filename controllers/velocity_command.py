@@ -81,7 +81,7 @@ class VelocityCommand:
 def parse_command(items: list[str] | str | None) -> tuple[float, float, float]:
     """``["vx=0.5", "wz=0.2"]`` or ``"vx=0.5,wz=0.2"`` -> (vx, vy, wz); a value that is not a finite number
     is an error naming it."""
-    from gvhc_runtime.errors import ConfigError
+    from gvhc.runtime.errors import ConfigError
 
     if not items:
         return (0.0, 0.0, 0.0)

@@ -17,8 +17,8 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from gvhc_runtime.errors import AssetError
-from gvhc_runtime.robot_config import MjcfSource
+from gvhc.runtime.errors import AssetError
+from gvhc.runtime.robot_config import MjcfSource
 
 
 def cache_root() -> Path:

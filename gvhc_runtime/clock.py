@@ -7,17 +7,6 @@ returned (0 when it was on time). Scheduling is absolute (``t_k = t_0 + k * peri
 from __future__ import annotations
 
 import time
-from typing import Protocol
-
-
-class Clock(Protocol):
-    def now(self) -> float:
-        """Seconds since the clock started."""
-        ...
-
-    def wait_until(self, t: float) -> float:
-        """Block until time t; return how late [s] it returned (>= 0)."""
-        ...
 
 
 class WallClock:

@@ -12,9 +12,9 @@ import numpy as np
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata, Schema
 
-from gvhc_runtime.errors import LogFormatError
-from gvhc_runtime.log_reader import MCAP_MAGIC, ChunkMessages, RecordStream, decode_messages
-from gvhc_runtime.log_writer import RESERVED_METADATA
+from gvhc.runtime.errors import LogFormatError
+from gvhc.runtime.log_reader import MCAP_MAGIC, ChunkMessages, RecordStream, decode_messages
+from gvhc.runtime.log_writer import RESERVED_METADATA
 
 
 @dataclass

@@ -34,9 +34,9 @@ from mcap.records import (
     Metadata, MetadataIndex, Schema, Statistics, SummaryOffset,
 )  # fmt: skip
 
-from gvhc_runtime.errors import LogFormatError
-from gvhc_runtime.log_writer import RESERVED_METADATA
-from gvhc_runtime.records import REMOTE_BYTES
+from gvhc.runtime.errors import LogFormatError
+from gvhc.runtime.log_writer import RESERVED_METADATA
+from gvhc.runtime.records import REMOTE_BYTES
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 

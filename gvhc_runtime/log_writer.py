@@ -84,8 +84,8 @@ from typing import Any, BinaryIO, NamedTuple
 
 import numpy as np
 
-from gvhc_runtime.errors import LogFormatError
-from gvhc_runtime.records import REMOTE_BYTES, BasePose, JointCommand, Mode, RobotState
+from gvhc.runtime.errors import LogFormatError
+from gvhc.runtime.records import REMOTE_BYTES, BasePose, JointCommand, Mode, RobotState
 
 FORMAT_NAME = "gvhc-log"
 FORMAT_VERSION = 2  # 1: every channel JSON (still read by log_reader); 2: per-tick channels protobuf
@@ -355,7 +355,7 @@ class McapLogWriter:
             root = str(Path(__file__).resolve().parents[1])
             env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
             args = [
-                sys.executable, "-m", "gvhc_runtime.log_writer",
+                sys.executable, "-m", "gvhc.runtime.log_writer",
                 "--out-fd", str(out_fd), "--ring-fd", str(ring_fd), "--ack-fd", str(ack_w),
                 "--n-motor", str(layout.n_motor), "--n-obs", str(layout.n_obs),
                 "--n-action", str(layout.n_action), "--n-recurrent", str(layout.n_recurrent),
@@ -1157,10 +1157,10 @@ def _child_main(argv: list[str]) -> int:
     # (close() or its own death = EOF), so the child never dies with half a chunk in its hands.
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
-    from gvhc_runtime.realtime import leave_realtime
+    from gvhc.runtime.realtime import leave_realtime
 
     leave_realtime()  # a real-time parent's CPU and priority are the tick's, not the writer's
-    p = argparse.ArgumentParser(prog="gvhc_runtime.log_writer", description="GVHC log writer (child process)")
+    p = argparse.ArgumentParser(prog="gvhc.runtime.log_writer", description="GVHC log writer (child process)")
     for name in ("out-fd", "ring-fd", "ack-fd", "n-motor", "n-obs", "n-action", "chunk-ticks", "ring-chunks"):
         p.add_argument(f"--{name}", type=int, required=True)
     p.add_argument("--n-recurrent", type=int, default=0)

@@ -13,66 +13,12 @@ import resource
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Callable
 
 import numpy as np
 
-from gvhc_runtime.bridge import Bridge
-from gvhc_runtime.records import NO_STEP_INFO, BasePose, JointCommand, Mode, RobotState, StepInfo
-
-
-class Verdict(Protocol):
-    level: int
-    code: str
-    message: str
-
-    def to_dict(self) -> dict: ...
-
-
-class Decision(Protocol):
-    """Safety's answer: what it found, and the mode the machine must take now (None: carry on)."""
-
-    verdicts: tuple[Verdict, ...]
-    force: Mode | None
-    reason: str
-
-    @property
-    def level(self) -> int: ...
-
-
-class Safety(Protocol):
-    """The safety gate. It works in place on the loop's one command buffer and decides which mode to force."""
-
-    def check_timing(self, fresh: bool, late: bool) -> Verdict | None: ...
-    def check_state(self, state: RobotState, found: tuple[Verdict, ...] = (), fresh: bool = True) -> Decision: ...
-    def filter(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Decision: ...
-    def fault(self, state: RobotState, cmd: JointCommand, error: BaseException) -> Decision: ...
-    def damp_into(self, state: RobotState | None, out: JointCommand) -> None: ...
-    def reset_estop(self) -> None: ...
-    def counters(self) -> dict: ...
-
-
-class Machine(Protocol):
-    mode: Mode
-    transitions: list
-
-    def request(self, mode: Mode, reason: str) -> bool: ...
-    def force(self, mode: Mode, reason: str) -> None: ...
-    def reset_estop(self, reason: str = ...) -> bool: ...
-    def step(self, state: RobotState, out: JointCommand) -> StepInfo: ...
-
-
-class Operator(Protocol):
-    """Operator input (schedule, remote, keyboard, topic): polled once per tick with the fresh state."""
-
-    def poll(self, t: float, machine: Machine, state: RobotState | None = None) -> None: ...
-
-
-class TickLog(Protocol):
-    def append(self, state: RobotState, cmd: JointCommand, mode: int, *, lateness_s: float, compute_s: float,
-               overrun: bool, safety_level: int, obs: np.ndarray | None = None, action: np.ndarray | None = None,
-               base: BasePose | None = None, recurrent: np.ndarray | None = None) -> None: ...
-    def event(self, t: float, kind: str, data: dict) -> None: ...
+from gvhc.runtime.contracts import Bridge, Machine, Operator, Safety, TickLog, Verdict
+from gvhc.runtime.records import NO_STEP_INFO, BasePose, JointCommand, Mode, RobotState, StepInfo
 
 
 FORCING_LEVEL = 2  # a verdict at this level (DAMP) or above forces a mode: it gets a full tick even on old state
@@ -182,8 +128,8 @@ class Runtime:
         tick_dt: float = 0.002,
         operators: list[Operator] | None = None,
         log: TickLog | None = None,
-        fall_height_m: float = 0.4,
-        fall_tilt_rad: float = 1.0,
+        fall_height_m: float,
+        fall_tilt_rad: float,
         lost_state_s: float = 0.5,
         status: bool = False,
         monitors: list | None = None,
@@ -339,6 +285,8 @@ class Runtime:
                     last_status = perf()
                     self._print_status(state, st, k)
         except BaseException as e:  # Ctrl-C, a bridge or log failure: the robot still gets damping
+            self.exit_reason = ("operator interrupt (Ctrl-C)" if isinstance(e, KeyboardInterrupt) else
+                                f"loop stopped by {type(e).__name__}: {e}")
             self.stop_with_damping(f"loop stopped by {type(e).__name__}: {e}")
             raise
         finally:
@@ -518,4 +466,6 @@ class Runtime:
             return "fell" + (f" after {self.safety_forced}" if self.safety_forced else ""), False
         if self.safety_forced is not None:
             return self.safety_forced, False
+        if self.exit_reason.startswith("loop stopped by"):  # a bridge or log failure ended it early
+            return self.exit_reason, False
         return self.exit_reason, True

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.policy_config import ObsTerm, PolicyConfig
-from gvhc_runtime.records import RobotState
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.policy_config import ObsTerm, PolicyConfig
+from gvhc.runtime.records import RobotState
 
 
 def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:

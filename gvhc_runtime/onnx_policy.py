@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from gvhc_runtime.errors import PolicyError
-from gvhc_runtime.policy_config import PolicyConfig, policy_config_from_metadata
+from gvhc.runtime.errors import PolicyError
+from gvhc.runtime.policy_config import PolicyConfig, policy_config_from_metadata
 
 
 def _session(path: Path) -> ort.InferenceSession:

@@ -12,8 +12,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.robot_config import format_validation_error, load_yaml
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.robot_config import format_validation_error, load_yaml
 
 METADATA_KEY = "gvhc_policy_config"
 

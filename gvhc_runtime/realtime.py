@@ -30,7 +30,7 @@ import sys
 import threading
 from dataclasses import asdict, dataclass, field
 
-from gvhc_runtime.errors import GvhcError
+from gvhc.runtime.errors import GvhcError
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 SWITCH_INTERVAL_S = 0.0002

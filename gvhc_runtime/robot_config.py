@@ -15,7 +15,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from gvhc_runtime.errors import ConfigError
+from gvhc.runtime.errors import ConfigError
 
 CONFIG_ROOT = Path(__file__).resolve().parents[1] / "configs"
 M = TypeVar("M", bound=BaseModel)
@@ -74,6 +74,9 @@ class SafetyConfig(_Strict):
     max_target_step_rad: Annotated[float, Field(gt=0)] = 0.5  # per tick change of a driven target -> clamp
     max_tilt_rad: Annotated[float, Field(gt=0)] = 1.0  # pelvis z axis from vertical -> damp
     min_base_height_m: Annotated[float, Field(gt=0)] = 0.35  # where a bridge knows the height -> damp
+    # a simulated run "fell" (summary, gvhc check, the demo) when the true pelvis height went below this
+    # while driven (STAND, RUN) or after safety forced damping; tilt beyond max_tilt_rad counts too
+    fall_height_m: Annotated[float, Field(gt=0)] = 0.4
     max_base_rate_rad_s: Annotated[float, Field(gt=0)] = 8.0  # pelvis angular rate -> damp
     quat_norm_tol: Annotated[float, Field(gt=0)] = 0.05
     max_motor_temp_c: float = 90.0
@@ -244,7 +247,38 @@ def load_validated(path: Path, model: type[M]) -> M:
     return cfg.model_copy(update={"source": path})
 
 
+def _merged(base: dict, over: dict) -> dict:
+    """``over`` on top of ``base``: mappings merge key by key, anything else (lists included) replaces."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _robot_data(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """The YAML of a robot config with its ``extends: <robot name or .yaml path>`` chain resolved."""
+    data = load_yaml(path)
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: extends: expected a robot name or a .yaml path, got {base!r}")
+    base_path = resolve_robot_path(base)
+    if not base_path.is_absolute() and base_path.suffix in (".yaml", ".yml"):
+        base_path = path.parent / base_path  # a path is relative to the file that names it
+    if base_path.resolve() in {p.resolve() for p in chain + (path,)}:
+        raise ConfigError(f"{path}: extends: {base!r} extends this file again (a cycle)")
+    return _merged(_robot_data(base_path, chain + (path,)), data)
+
+
 def load_robot_config(name_or_path: str | Path) -> RobotConfig:
-    """Load and validate a robot config by name (``g1_29dof``) or path."""
-    return load_validated(resolve_robot_path(name_or_path), RobotConfig)
+    """Load and validate a robot config by name (``g1_29dof``) or path. A config may start from another
+    (``extends: g1_29dof``) and give only what differs; problems are named by the file that was asked for."""
+    path = resolve_robot_path(name_or_path)
+    data = _robot_data(path)
+    try:
+        cfg = RobotConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(path, e)) from None
+    return cfg.model_copy(update={"source": path})
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
+from gvhc.runtime.errors import GvhcError
 
 # Floor-to-head-top height of a G1 standing in its default pose (top of the MJCF head sphere), [m];
 # tests/test_alignment.py checks it against the compiled model

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from offline.registration import Registration
+    from gvhc.offline.registration import Registration
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offline.terrain import HeightMap
-from safety.pin_model import PinModel
+from gvhc.offline.terrain import HeightMap
+from gvhc.safety.pin_model import PinModel
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
+from gvhc.runtime.errors import GvhcError
 
 SCENE_NAME = "scene_reference.xml"
 
@@ -28,7 +28,7 @@ class DeploySceneError(GvhcError, ValueError):
 
 def reference_start(reference: Path, body: str = "pelvis") -> tuple[np.ndarray, float]:
     """((3,) pelvis position [m], heading [rad]) at the reference's first frame."""
-    from controllers.path_follow import yaw_of
+    from gvhc.controllers.path_follow import yaw_of
 
     if not reference.is_file():
         raise DeploySceneError(f"{reference}: missing (run gvhc estimate-motion)")
@@ -42,9 +42,9 @@ def reference_start(reference: Path, body: str = "pelvis") -> tuple[np.ndarray, 
 
 def write_deploy_scene(run_dir: Path, robot: str = "g1_29dof", res_m: float = 0.02) -> Path:
     """RUN_DIR/scene_reference.xml (returned) and its height field."""
-    from bridges.scene_file import mesh_heightfield, scene_xml, write_hfield
-    from gvhc_runtime.assets import mjcf_path
-    from gvhc_runtime.robot_config import load_robot_config
+    from gvhc.bridges.scene_file import mesh_heightfield, scene_xml, write_hfield
+    from gvhc.runtime.assets import mjcf_path
+    from gvhc.runtime.robot_config import load_robot_config
 
     mesh = run_dir / "scene_motion.stl"
     if not mesh.is_file():

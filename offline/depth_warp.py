@@ -132,7 +132,7 @@ class BendProblem:
     def poses(self, T_cam_world: np.ndarray, coeffs: np.ndarray, fixed: int = 0, scale: bool = True) -> np.ndarray:
         """One Jacobi sweep over the poses: per frame, the world-to-camera similarity (Umeyama) taking the
         partners' world points onto the frame's corrected points; frame ``fixed`` stays."""
-        from offline.registration import kabsch, sim_matrix
+        from gvhc.offline.registration import kabsch, sim_matrix
 
         dst = self.corrected(coeffs)
         src = self.world(T_cam_world, dst)[self.partner]

@@ -24,17 +24,17 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gvhc_runtime.errors import GvhcError
-from gvhc_runtime.robot_config import load_robot_config
-from offline.alignment import Alignment
-from offline.contacts import ContactConfig, detect_contacts, foot_clearance, foot_speed, sole_points
-from offline.eval_reconstruction import aligned_to_truth
-from offline.pose.estimate import Motion
-from offline.pose.interp import slerp, spline
-from offline.reference import Reference
-from offline.run_dir import RunDir
-from offline.terrain import load_height_map
-from safety.pin_model import PinModel
+from gvhc.runtime.errors import GvhcError
+from gvhc.runtime.robot_config import load_robot_config
+from gvhc.offline.alignment import Alignment
+from gvhc.offline.contacts import ContactConfig, detect_contacts, foot_clearance, foot_speed, sole_points
+from gvhc.offline.eval_reconstruction import aligned_to_truth
+from gvhc.offline.pose.estimate import Motion
+from gvhc.offline.pose.interp import slerp, spline
+from gvhc.offline.reference import Reference
+from gvhc.offline.run_dir import RunDir
+from gvhc.offline.terrain import load_height_map
+from gvhc.safety.pin_model import PinModel
 
 
 class EvalError(GvhcError, FileNotFoundError):

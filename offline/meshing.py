@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
+from gvhc.runtime.errors import GvhcError
 
 
 class MeshingError(GvhcError, RuntimeError):

@@ -26,12 +26,12 @@ from typing import Callable
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
-from offline.consistency import ConsistencyConfig
-from offline.alignment import Alignment, AlignmentError, automatic_alignment, keypoint_alignment
-from offline.meshing import MeshConfig, MeshingError, aggregate_frame, mesh_points, write_stl
-from offline.progress import Progress, Say
-from offline.registration import (Registration, RegistrationConfig, load_registration, register, save_registration,
+from gvhc.runtime.errors import GvhcError
+from gvhc.offline.consistency import ConsistencyConfig
+from gvhc.offline.alignment import Alignment, AlignmentError, automatic_alignment, keypoint_alignment
+from gvhc.offline.meshing import MeshConfig, MeshingError, aggregate_frame, mesh_points, write_stl
+from gvhc.offline.progress import Progress, Say
+from gvhc.offline.registration import (Registration, RegistrationConfig, load_registration, register, save_registration,
                                   static_masks)
 
 INPUTS = ("video.mp4", "geometry.npz", "masks.npz", "intrinsics.npz")
@@ -178,7 +178,7 @@ def frames_rgb(video: Path) -> np.ndarray:
 
 
 def _npz_arrays(path: Path, keys: tuple[str, ...]) -> list[np.ndarray]:
-    from offline.backends.files import load_npz
+    from gvhc.offline.backends.files import load_npz
 
     arrays = load_npz(path, keys)
     return [arrays[k] for k in keys]
@@ -243,7 +243,7 @@ def reconstruct(inputs: Path, run: Path, opts: ReconstructOptions = ReconstructO
     robot = masks & valid
 
     def do_consistency() -> dict:
-        from offline.consistency import check_consistency
+        from gvhc.offline.consistency import check_consistency
 
         (K,) = _npz_arrays(inputs / "intrinsics.npz", ("K",))
         c = check_consistency(points, static, reg, K, opts.consistency)
@@ -300,10 +300,10 @@ def reconstruct(inputs: Path, run: Path, opts: ReconstructOptions = ReconstructO
     _stage(run, "mesh", inp.files + [run / "alignment.npz"], asdict(mesh_cfg), do_mesh, say)
 
     def do_scene() -> dict:
-        from bridges.scene_file import scene_xml
-        from gvhc_runtime.assets import mjcf_path
-        from gvhc_runtime.robot_config import load_robot_config
-        from offline.start_pose import estimate_start_pose
+        from gvhc.bridges.scene_file import scene_xml
+        from gvhc.runtime.assets import mjcf_path
+        from gvhc.runtime.robot_config import load_robot_config
+        from gvhc.offline.start_pose import estimate_start_pose
 
         xy = np.full((len(masks), 2), np.nan)
         for t in registered:
@@ -312,7 +312,7 @@ def reconstruct(inputs: Path, run: Path, opts: ReconstructOptions = ReconstructO
                 xy[t] = np.median(r[:, :2], axis=0)
         sp = estimate_start_pose(xy, inp.fps)
         g1 = mjcf_path(load_robot_config(opts.robot).mjcf)
-        from bridges.scene_file import mesh_heightfield, write_hfield
+        from gvhc.bridges.scene_file import mesh_heightfield, write_hfield
 
         H, x0, y0 = mesh_heightfield(run / "scene.stl", 0.02)
         hf = write_hfield(run / "scene.hfield", H)
@@ -324,7 +324,7 @@ def reconstruct(inputs: Path, run: Path, opts: ReconstructOptions = ReconstructO
     _stage(run, "scene", inp.files + [run / "alignment.npz", run / "scene.stl"], {"robot": opts.robot},
            do_scene, say)
     if opts.videos:
-        from offline.summary_page import write_stage_videos, write_summary
+        from gvhc.offline.summary_page import write_stage_videos, write_summary
 
         _stage(run, "videos", inp.files + [run / "scene.xml"], {"fps": inp.fps},
                lambda: write_stage_videos(run, inputs, reg, al, static, robot, points, valid, mesh_cfg.radius_m,

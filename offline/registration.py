@@ -26,8 +26,8 @@ from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
-from gvhc_runtime.errors import GvhcError
-from offline.depth_warp import apply_warp, refine
+from gvhc.runtime.errors import GvhcError
+from gvhc.offline.depth_warp import apply_warp, refine
 
 
 class RegistrationError(GvhcError, RuntimeError):

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from offline.contacts import _runs, foot_clearance, sole_points
-from offline.pose.fit import solve_box
-from offline.terrain import HeightMap
-from safety.pin_model import PinModel
+from gvhc.offline.contacts import _runs, foot_clearance, sole_points
+from gvhc.offline.pose.fit import solve_box
+from gvhc.offline.terrain import HeightMap
+from gvhc.safety.pin_model import PinModel
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
-from offline.alignment import Alignment
-from offline.registration import Registration, load_registration
+from gvhc.runtime.errors import GvhcError
+from gvhc.offline.alignment import Alignment
+from gvhc.offline.registration import Registration, load_registration
 
 
 class RunDirError(GvhcError, FileNotFoundError):

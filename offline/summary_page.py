@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from offline.alignment import Alignment
-from offline.progress import Progress, Say
-from offline.registration import Registration
-from offline.stage_videos import PointView, depth_image, mask_overlay, render_scene_orbit, write_frames
+from gvhc.offline.alignment import Alignment
+from gvhc.offline.progress import Progress, Say
+from gvhc.offline.registration import Registration
+from gvhc.offline.stage_videos import PointView, depth_image, mask_overlay, render_scene_orbit, write_frames
 
 VIDEOS = (("masks.mp4", "Robot mask (red) and its dilation (yellow): what registration ignores"),
           ("depth.mp4", "Point-map depth (near red, far blue; invalid black)"),
@@ -25,7 +25,7 @@ def write_stage_videos(run: Path, inputs: Path, reg: Registration, al: Alignment
                        say: Say) -> dict:
     import imageio.v2 as iio
 
-    from offline.meshing import aggregate_frame
+    from gvhc.offline.meshing import aggregate_frame
 
     out = run / "videos"
     T = len(valid)

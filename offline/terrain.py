@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
+from gvhc.runtime.errors import GvhcError
 
 
 class TerrainError(GvhcError, ValueError):

@@ -14,8 +14,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from gvhc_runtime.errors import PolicyError
-from gvhc_runtime.policy_config import METADATA_KEY, PolicyConfig
+from gvhc.runtime.errors import PolicyError
+from gvhc.runtime.policy_config import METADATA_KEY, PolicyConfig
 
 _ACTIVATIONS = {"ELU": nn.ELU, "ReLU": nn.ReLU, "Tanh": nn.Tanh, "LeakyReLU": nn.LeakyReLU, "Sigmoid": nn.Sigmoid}
 

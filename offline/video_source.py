@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Callable
 from urllib.parse import urljoin, urlsplit
 
-from gvhc_runtime.errors import GvhcError
+from gvhc.runtime.errors import GvhcError
 
 DEFAULT_MODEL = "veo-3.1-generate-preview"
 DEFAULT_BASE_URL = "https://generativelanguage.googleapis.com"

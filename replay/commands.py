@@ -7,10 +7,10 @@ import json
 import sys
 from pathlib import Path
 
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.log_reader import LogData, read_log
-from replay.frames import Frame
-from replay.run_meta import RunMeta, run_meta
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.log_reader import LogData, read_log
+from gvhc.replay.frames import Frame
+from gvhc.replay.run_meta import RunMeta, run_meta
 
 
 def _load(path: Path) -> tuple[LogData, RunMeta]:
@@ -60,23 +60,23 @@ def replay_command(a: argparse.Namespace) -> int:
     """0: done (policy: identical); 1: policy actions differ."""
     log, meta = _load(a.log)
     if a.mode == "policy":
-        from replay.policy_check import check_policy
+        from gvhc.replay.policy_check import check_policy
 
         res = check_policy(log, meta, a.policy, tol=a.tol)
         print(res.format())
         _write_json(a.json, res.to_dict())
         return 0 if res.identical else 1
     if a.mode == "sim":
-        from replay.sim_check import check_sim
+        from gvhc.replay.sim_check import check_sim
 
         res = check_sim(log, meta)
         print(res.format())
         _write_json(a.json, res.to_dict())
         return 0
-    from replay.state_play import play_states
+    from gvhc.replay.state_play import play_states
 
     if a.live:
-        from replay.live_view import LiveView, parse_endpoint
+        from gvhc.replay.live_view import LiveView, parse_endpoint
 
         view = LiveView(meta.require_robot("--live"), *parse_endpoint(a.live))
         print(f"live view: {view.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr, flush=True)
@@ -95,7 +95,7 @@ def replay_command(a: argparse.Namespace) -> int:
 
 
 def report_command(a: argparse.Namespace) -> int:
-    from replay.report import write_report
+    from gvhc.replay.report import write_report
 
     if not a.out.parent.is_dir():
         raise ConfigError(f"--out {a.out}: directory {a.out.parent} does not exist")

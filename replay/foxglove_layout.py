@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import foxglove.layouts as fl
 
-from gvhc_runtime.log_reader import LogData
-from replay.run_meta import RunMeta
+from gvhc.runtime.log_reader import LogData
+from gvhc.replay.run_meta import RunMeta
 
 # motor-slot groups of the G1 (SDK order): legs 0-11, waist 12-14, arms 15-28
 _GROUPS = (("left leg", range(0, 6)), ("right leg", range(6, 12)), ("waist", range(12, 15)),

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gvhc_runtime.log_reader import LogData
-from gvhc_runtime.log_writer import F_BASE, F_HEIGHT, F_POLICY, Layout
-from gvhc_runtime.records import Mode
+from gvhc.runtime.log_reader import LogData
+from gvhc.runtime.log_writer import F_BASE, F_HEIGHT, F_POLICY, Layout
+from gvhc.runtime.records import Mode
 
 
 @dataclass(frozen=True, slots=True)

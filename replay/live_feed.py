@@ -32,9 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from gvhc_runtime.errors import ConfigError, GvhcError
-from gvhc_runtime.log_writer import F_BASE, F_HEIGHT, Layout, to_json
-from gvhc_runtime.records import BasePose, JointCommand, RobotState
+from gvhc.runtime.errors import ConfigError, GvhcError
+from gvhc.runtime.log_writer import F_BASE, F_HEIGHT, Layout, to_json
+from gvhc.runtime.records import BasePose, JointCommand, RobotState
 
 PUBLISH_HZ = 50.0  # ticks handed to the mailbox per second of run time
 POLL_HZ = 60.0  # how often the child looks at the mailbox
@@ -78,7 +78,7 @@ class LiveFeed:
             env = dict(os.environ)
             root = str(Path(__file__).resolve().parents[1])
             env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-            args = [sys.executable, "-m", "replay.live_feed", "--mailbox-fd", str(fd), "--event-fd", str(ev_r),
+            args = [sys.executable, "-m", "gvhc.replay.live_feed", "--mailbox-fd", str(fd), "--event-fd", str(ev_r),
                     "--ready-fd", str(ready_w), "--robot", robot, "--host", host, "--port", str(port),
                     "--n-motor", str(layout.n_motor), "--n-obs", str(layout.n_obs),
                     "--n-action", str(layout.n_action), "--n-recurrent", str(layout.n_recurrent)]
@@ -211,10 +211,10 @@ def _read_consistent(seq: np.ndarray, i: int, slot: np.ndarray, last: int) -> tu
 def _child_main(argv: list[str]) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # the parent decides when the view ends
         signal.signal(sig, signal.SIG_IGN)
-    from gvhc_runtime.realtime import leave_realtime
+    from gvhc.runtime.realtime import leave_realtime
 
     leave_realtime()  # a real-time parent's CPU and priority are the tick's, not the view's
-    p = argparse.ArgumentParser(prog="replay.live_feed", description="GVHC live view (child process)")
+    p = argparse.ArgumentParser(prog="gvhc.replay.live_feed", description="GVHC live view (child process)")
     for name in ("mailbox-fd", "event-fd", "ready-fd", "port", "n-motor", "n-obs", "n-action", "n-recurrent"):
         p.add_argument(f"--{name}", type=int, required=True)
     p.add_argument("--robot", required=True)
@@ -223,9 +223,9 @@ def _child_main(argv: list[str]) -> int:
     layout = Layout(a.n_motor, a.n_obs, a.n_action, a.n_recurrent)
     mm = mmap.mmap(a.mailbox_fd, _sizes(layout)[2])
     head, row, pol = _views(mm, layout)
-    from gvhc_runtime.robot_config import load_robot_config
-    from replay.frames import frame_from_row
-    from replay.live_view import LiveView
+    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.replay.frames import frame_from_row
+    from gvhc.replay.live_view import LiveView
 
     try:
         view = LiveView(load_robot_config(a.robot), a.host, a.port)

@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.log_writer import to_json
-from gvhc_runtime.robot_config import RobotConfig
-from replay.frames import Frame
-from replay.kinematics import BodyPoses
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.log_writer import to_json
+from gvhc.runtime.robot_config import RobotConfig
+from gvhc.replay.frames import Frame
+from gvhc.replay.kinematics import BodyPoses
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765

@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from gvhc_runtime.records import Mode  # noqa: E402
+from gvhc.runtime.records import Mode  # noqa: E402
 
 MAX_POINTS = 3000
 DPI = 80

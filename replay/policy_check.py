@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import PolicyError
-from gvhc_runtime.log_reader import LogData
-from gvhc_runtime.onnx_policy import OnnxPolicy
-from gvhc_runtime.records import Mode
-from replay.run_meta import RunMeta
+from gvhc.runtime.errors import PolicyError
+from gvhc.runtime.log_reader import LogData
+from gvhc.runtime.onnx_policy import OnnxPolicy
+from gvhc.runtime.records import Mode
+from gvhc.replay.run_meta import RunMeta
 
 DEFAULT_TOL = 1e-6
 

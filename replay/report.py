@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.log_reader import LogData, read_log
-from gvhc_runtime.records import Mode
-from replay import plots
-from replay.foxglove_layout import layout_json
-from replay.run_meta import RunMeta, run_meta, tilt_rad
+from gvhc.runtime.log_reader import LogData, read_log
+from gvhc.runtime.records import Mode
+from gvhc.replay import plots
+from gvhc.replay.foxglove_layout import layout_json
+from gvhc.replay.run_meta import RunMeta, run_meta, tilt_rad
 
 _CSS = """
 body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;margin:24px;color:#222;max-width:1500px}

@@ -1,6 +1,6 @@
 """What a log says about the run that wrote it: robot, timing, simulator settings, policy.
 
-``gvhc run`` stores these as metadata (``gvhc_runtime.wiring``): the robot config and the run options as
+``gvhc run`` stores these as metadata (``gvhc.deploy.wiring``): the robot config and the run options as
 JSON, and with a policy its config, observation layout and file (path and SHA-256). Replays and reports
 read them through ``RunMeta`` so a missing or damaged entry is one clear error naming the log.
 """
@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from gvhc_runtime.errors import LogFormatError
-from gvhc_runtime.log_reader import LogData
-from gvhc_runtime.policy_config import PolicyConfig
-from gvhc_runtime.robot_config import RobotConfig, format_validation_error
+from gvhc.runtime.errors import LogFormatError
+from gvhc.runtime.log_reader import LogData
+from gvhc.runtime.policy_config import PolicyConfig
+from gvhc.runtime.robot_config import RobotConfig, format_validation_error
 
 
 @dataclass(frozen=True)

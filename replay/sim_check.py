@@ -21,10 +21,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from gvhc_runtime.errors import LogFormatError
-from gvhc_runtime.log_reader import LogData
-from gvhc_runtime.records import JointCommand
-from replay.run_meta import RunMeta
+from gvhc.runtime.errors import LogFormatError
+from gvhc.runtime.log_reader import LogData
+from gvhc.runtime.records import JointCommand
+from gvhc.replay.run_meta import RunMeta
 
 HORIZONS_S = (0.1, 0.5, 1.0, 2.0, 5.0, 10.0)  # error reported this long after the start
 DIVERGED_RAD = 0.1  # "diverged": some joint is this far from the log
@@ -92,7 +92,7 @@ class SimCheck:
 
 
 def _sim_options(meta: RunMeta):
-    from bridges.mujoco_model import SimOptions
+    from gvhc.bridges.mujoco_model import SimOptions
 
     o = meta.options
     kw = {}
@@ -106,7 +106,7 @@ def _sim_options(meta: RunMeta):
 
 def _set_start_state(bridge, log: LogData) -> str:
     """Put the simulator in the state of the log's first tick; returns where the pelvis pose came from."""
-    from bridges.mujoco_model import standing_height
+    from gvhc.bridges.mujoco_model import standing_height
 
     d, m, idx = bridge.data, bridge.model, bridge.idx
     act = idx.active
@@ -146,7 +146,7 @@ def _set_start_state(bridge, log: LogData) -> str:
 
 def check_sim(log: LogData, meta: RunMeta) -> SimCheck:
     """Open-loop replay of the logged commands; see the module doc."""
-    from bridges.mujoco_bridge import MujocoBridge
+    from gvhc.bridges.mujoco_bridge import MujocoBridge
 
     robot = meta.require_robot("--mode sim")
     s, c = log.state, log.command

@@ -15,9 +15,9 @@ from typing import Protocol
 
 import numpy as np
 
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.log_reader import LogData
-from replay.frames import Frame, frame_from_log
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.log_reader import LogData
+from gvhc.replay.frames import Frame, frame_from_log
 
 
 class Consumer(Protocol):

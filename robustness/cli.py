@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from gvhc_runtime.errors import ConfigError
+from gvhc.runtime.errors import ConfigError
 
 MIN_DURATION_S = 4.0  # 2 s of STAND, then at least 2 s of policy
 
@@ -52,12 +52,12 @@ def _validate(a: argparse.Namespace) -> None:
 
 
 def cmd_check(a: argparse.Namespace) -> int:
-    from robustness.executor import make_executor
-    from robustness.report import write_report
-    from robustness.run_scenario import load_spec
-    from robustness.scenarios import select_factors
-    from robustness.sweep import CheckPlan, run_check
-    from robustness.terrain import sample_scene
+    from gvhc.robustness.executor import make_executor
+    from gvhc.robustness.report import write_report
+    from gvhc.robustness.run_scenario import load_spec
+    from gvhc.robustness.scenarios import select_factors
+    from gvhc.robustness.sweep import CheckPlan, run_check
+    from gvhc.robustness.terrain import sample_scene
 
     _validate(a)
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
@@ -94,9 +94,9 @@ def cmd_check(a: argparse.Namespace) -> int:
 
 def _preflight(spec) -> None:
     """Fail here, with the config's own message, rather than inside every worker."""
-    from gvhc_runtime.robot_config import load_robot_config
-    from gvhc_runtime.wiring import load_policy
-    from robustness.run_scenario import materialize
+    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.deploy.wiring import load_policy
+    from gvhc.robustness.run_scenario import materialize
 
     policy, cfg = materialize(spec)
     load_policy(load_robot_config(spec.robot), policy, cfg)

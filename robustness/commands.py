@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.records import RobotState
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.records import RobotState
 
 Velocity = tuple[float, float, float]
 WALK: Velocity = (0.5, 0.0, 0.0)

@@ -13,9 +13,9 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Protocol
 
-from gvhc_runtime.errors import GvhcError
-from robustness.run_scenario import CheckSpec, ScenarioResult, run_scenario
-from robustness.scenarios import Scenario
+from gvhc.runtime.errors import GvhcError
+from gvhc.robustness.run_scenario import CheckSpec, ScenarioResult, run_scenario
+from gvhc.robustness.scenarios import Scenario
 
 Progress = Callable[[int, int, ScenarioResult], None]
 

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from gvhc_runtime.clock import Clock
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.records import BasePose, JointCommand, RobotState
+from gvhc.runtime.contracts import Clock, SimBridge
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.records import BasePose, JointCommand, RobotState
 
 TORSO_BODY = "torso_link"
 
@@ -63,9 +63,13 @@ def apply_model_factors(bridge, values: dict) -> None:
         m.body_ipos[torso, 0] += dx
     s = float(values.get("motor_strength", 1.0))
     if s != 1.0:
-        # a gear would also scale the joint position the actuators' bias reads, so the command is scaled
-        # instead (PerturbedBridge's strength) and the force range is the weaker or stronger limit
-        m.actuator_forcerange[aid] *= s
+        if bridge.opts.pd_model == "explicit":
+            # the explicit law's torque (clipped to the nominal limit) times s: torque and limit both scale
+            m.actuator_gear[aid, 0] *= s
+        else:
+            # a gear would also scale the joint position in the implicit bias, so the command is scaled
+            # instead (PerturbedBridge's strength) and the force range is the weaker or stronger limit
+            m.actuator_forcerange[aid] *= s
     mujoco.mj_setConst(m, bridge.data)
 
 
@@ -95,12 +99,11 @@ class PerturbedBridge:
 
     obs_delay_ticks: a state is delivered this many reads after it was measured; act_delay_ticks: a
     command reaches the inner bridge this many writes after it was sent (the motors keep the one before).
-    strength: kp, kd and tau of every command times this (the motor strength; apply_physics scales the
-    force range with it).
+    strength: kp, kd and tau of every command times this (the implicit PD's motor strength).
     pushes: (start_s, end_s, force_w (3,) N) on ``push_body``; overlapping pushes add up. (FaultyBridge
     applies each push in turn, so of several pushes on one body only the last in its list acts.)"""
 
-    def __init__(self, inner, *, noise: SensorNoise | None = None, rng: np.random.Generator | None = None,
+    def __init__(self, inner: SimBridge, *, noise: SensorNoise | None = None, rng: np.random.Generator | None = None,
                  obs_delay_ticks: int = 0, act_delay_ticks: int = 0, strength: float = 1.0,
                  pushes: list[tuple[float, float, np.ndarray]] | None = None, push_body: str = "pelvis") -> None:
         self.inner = inner
@@ -184,6 +187,3 @@ class PerturbedBridge:
 
     def close(self) -> None:
         self.inner.close()
-
-    def __getattr__(self, name: str):  # sim extras (apply_force, model, data) of the wrapped bridge
-        return getattr(self.inner, name)

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from robustness.scenarios import factor_map
-from robustness.sweep import CheckResult, result_dict
+from gvhc.robustness.scenarios import factor_map
+from gvhc.robustness.sweep import CheckResult, result_dict
 
 
 def write_report(res: CheckResult, out: Path, meta: dict) -> tuple[Path, Path]:

@@ -1,6 +1,6 @@
 """One scenario: a seeded lockstep MuJoCo run through the real runtime, and what it measured.
 
-The run is built by gvhc_runtime.wiring.build_run, as ``gvhc run --lockstep`` builds it (same loop,
+The run is built by gvhc.deploy.wiring.build_run, as ``gvhc run --lockstep`` builds it (same loop,
 controllers, mode machine, safety layer). The scenario then changes the compiled model, wraps the
 bridge (sensor and actuation paths, bridges/faults.py for drops and pushes), adds an operator playing
 the command sequence, and records each tick through the loop's TickLog interface.
@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.records import Mode
-from robustness.scenarios import PUSH_S, Scenario, plan
-from robustness.terrain import Heightfield
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.records import Mode
+from gvhc.robustness.scenarios import PUSH_S, Scenario, plan
+from gvhc.robustness.terrain import Heightfield
 
 SETTLE_S = 0.5  # after RUN starts and after each command change, tracking is not scored for this long
 SMOOTH_S = 0.4  # velocities are compared as centred moving averages over this window (half a gait cycle)
@@ -112,7 +112,7 @@ class Recorder:
     """The loop's TickLog: per-tick arrays (true state from the simulator) and the safety and mode events."""
 
     def __init__(self, sim, robot, n: int, script, strength: float, *, fall_tilt: float, fall_height: float) -> None:
-        from safety.state_rules import tilt_angle
+        from gvhc.safety.state_rules import tilt_angle
 
         self._tilt_fn = tilt_angle
         self.sim = sim
@@ -228,11 +228,7 @@ class Recorder:
 
 def run_scenario(spec: CheckSpec, sc: Scenario) -> ScenarioResult:
     """Build the run, apply the scenario, run it for its duration; never raises for a fall."""
-    from bridges.faults import FaultyBridge, StateDropout
-    from gvhc_runtime.wiring import RunOptions, build_run
-    from robustness import terrain
-    from robustness.commands import CommandScript, sequence
-    from robustness.perturb import PerturbedBridge, SensorNoise, apply_model_factors, quat_from_rotvec
+    from gvhc.deploy.wiring import RunOptions, build_run
 
     wall0, cpu0 = time.perf_counter(), time.process_time()
     v = sc.values
@@ -241,9 +237,38 @@ def run_scenario(spec: CheckSpec, sc: Scenario) -> ScenarioResult:
                       duration_s=sc.duration_s, lockstep=True, tick_dt=spec.tick_dt,
                       physics_dt=float(v.get("physics_dt_ms", 2.0)) * 1e-3, pd_model=str(v.get("pd_model", "explicit")),
                       schedule=f"stand@0,run@{spec.run_at_s:g}")
-    run = build_run(opts)
+    n = int(round(sc.duration_s / spec.tick_dt))
+    strength = float(v.get("motor_strength", 1.0))
+    seams = _ScenarioSeams(spec, sc, n, strength)
+    run = build_run(opts, wrap_bridge=seams.bridge, operators=(seams.script_for,), log=seams.recorder)
+    rt = run.runtime
     try:
-        sim = run.bridge
+        try:
+            rt.run(sc.duration_s)
+        except ScenarioDecided:
+            pass
+    finally:
+        run.close()
+    return seams.rec.result(sc, run_at_s=spec.run_at_s, fall_tilt=rt.fall_tilt_rad, fall_height=rt.fall_height_m,
+                            trace_hz=spec.trace_hz, tick_dt=spec.tick_dt, wall_s=time.perf_counter() - wall0,
+                            cpu_s=time.process_time() - cpu0)
+
+
+class _ScenarioSeams:
+    """build_run's seams for one scenario: the simulator perturbed, the command script, the recorder."""
+
+    def __init__(self, spec: CheckSpec, sc: Scenario, n: int, strength: float) -> None:
+        self.spec, self.sc, self.n, self.strength = spec, sc, n, strength
+        self.script = None
+        self.rec: Recorder | None = None
+
+    def bridge(self, parts):
+        from gvhc.bridges.faults import FaultyBridge, StateDropout
+        from gvhc.robustness import terrain
+        from gvhc.robustness.perturb import PerturbedBridge, SensorNoise, apply_model_factors, quat_from_rotvec
+
+        spec, sc, v = self.spec, self.sc, self.sc.values
+        sim = parts.bridge
         on_scene = v.get("terrain") == "scene"
         if on_scene:
             if spec.terrain is None:
@@ -253,42 +278,39 @@ def run_scenario(spec: CheckSpec, sc: Scenario) -> ScenarioResult:
         sim.reset("default")
         if on_scene:
             terrain.stand_on(sim, spec.terrain)
-        n_motor = run.robot.n
-        p = plan(sc, n_motor, spec.run_at_s)
+        p = plan(sc, parts.robot.n, spec.run_at_s)
         imu, enc = float(v.get("imu_noise", 0.0)), float(v.get("encoder_noise_rad", 0.0))
         bias = np.radians(float(v.get("imu_bias_deg", 0.0)))
         noise = SensorNoise(gyro_std=imu, quat_std=0.1 * imu, q_std=enc, dq_std=10.0 * enc,
                             quat_bias_wxyz=quat_from_rotvec(bias * p.imu_bias_axis) if bias else None,
                             q_bias=p.encoder_bias if np.any(p.encoder_bias) else None)
-        strength = float(v.get("motor_strength", 1.0))
         ticks = lambda ms: int(round(float(ms) * 1e-3 / spec.tick_dt))  # noqa: E731
         wrapped = PerturbedBridge(sim, noise=noise, rng=np.random.default_rng(p.noise_seed),
                                   obs_delay_ticks=ticks(v.get("obs_latency_ms", 0.0)),
                                   act_delay_ticks=ticks(v.get("action_latency_ms", 0.0)),
-                                  strength=strength,
+                                  # the explicit law's strength is a gear (apply_model_factors)
+                                  strength=self.strength if parts.bridge.opts.pd_model == "implicit" else 1.0,
                                   pushes=[(t, t + PUSH_S, np.array([fx, fy, 0.0])) for t, fx, fy in p.pushes],
-                                  push_body=run.robot.base_body)
-        rt = run.runtime
-        rt.bridge = FaultyBridge(wrapped, dropouts=[StateDropout(a, b) for a, b in p.drops]) if p.drops else wrapped
-        script = CommandScript(sequence(str(v.get("commands", "tour")), sc.duration_s - spec.run_at_s),
-                               run.policy_controller.velocity, spec.run_at_s)
-        rt.operators.append(script)
-        n = int(round(sc.duration_s / spec.tick_dt))
-        rec = Recorder(sim, run.robot, n, script, strength, fall_tilt=rt.fall_tilt_rad, fall_height=rt.fall_height_m)
-        rt.log = rec
-        try:
-            rt.run(sc.duration_s)
-        except ScenarioDecided:
-            pass
-    finally:
-        run.close()
-    return rec.result(sc, run_at_s=spec.run_at_s, fall_tilt=rt.fall_tilt_rad, fall_height=rt.fall_height_m,
-                      trace_hz=spec.trace_hz, tick_dt=spec.tick_dt, wall_s=time.perf_counter() - wall0,
-                      cpu_s=time.process_time() - cpu0)
+                                  push_body=parts.robot.base_body)
+        return FaultyBridge(wrapped, dropouts=[StateDropout(a, b) for a, b in p.drops]) if p.drops else wrapped
+
+    def script_for(self, parts):
+        from gvhc.robustness.commands import CommandScript, sequence
+
+        self.script = CommandScript(sequence(str(self.sc.values.get("commands", "tour")),
+                                             self.sc.duration_s - self.spec.run_at_s),
+                                    parts.policy_controller.velocity, self.spec.run_at_s)
+        return self.script
+
+    def recorder(self, parts):
+        s = parts.robot.safety
+        self.rec = Recorder(parts.bridge, parts.robot, self.n, self.script, self.strength,
+                            fall_tilt=s.max_tilt_rad, fall_height=s.fall_height_m)
+        return self.rec
 
 
 def load_spec(robot: str, policy: Path, policy_config: Path | None, hf: Heightfield | None, **kw) -> CheckSpec:
-    from gvhc_runtime.errors import PolicyError
+    from gvhc.runtime.errors import PolicyError
 
     if not policy.is_file():
         raise PolicyError(f"{policy}: policy file not found")

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gvhc_runtime.errors import ConfigError
+from gvhc.runtime.errors import ConfigError
 
 Value = float | str
 

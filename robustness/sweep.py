@@ -12,9 +12,9 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
-from robustness.executor import Executor
-from robustness.run_scenario import ScenarioResult
-from robustness.scenarios import Factor, Scenario, factor_map, nominal_values, random_scenarios, with_value
+from gvhc.robustness.executor import Executor
+from gvhc.robustness.run_scenario import ScenarioResult
+from gvhc.robustness.scenarios import Factor, Scenario, factor_map, nominal_values, random_scenarios, with_value
 
 
 @dataclass(frozen=True, slots=True)

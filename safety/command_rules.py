@@ -10,10 +10,10 @@ import math
 
 import numpy as np
 
-from gvhc_runtime.records import JointCommand, RobotState
-from gvhc_runtime.robot_config import RobotConfig
-from safety.state_rules import joint_names
-from safety.verdict import Level, Verdict
+from gvhc.runtime.records import JointCommand, RobotState
+from gvhc.runtime.robot_config import RobotConfig
+from gvhc.safety.state_rules import joint_names
+from gvhc.safety.verdict import Level, Verdict
 
 
 def torque_bounds(state: RobotState, cmd: JointCommand, effort: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -16,11 +16,11 @@ from typing import Protocol
 
 import numpy as np
 
-from gvhc_runtime.records import JointCommand, Mode, RobotState
-from gvhc_runtime.robot_config import RobotConfig
-from safety.command_rules import JointLimitClamp, QuickCommandCheck, TargetRateLimit, TorqueClamp, VelocityClamp
-from safety.state_rules import FallDetector, QuickStateCheck, StateSanity, StreamCheck, Watchdog
-from safety.verdict import CLEAR, Decision, Level, Verdict, decide
+from gvhc.runtime.records import JointCommand, Mode, RobotState
+from gvhc.runtime.robot_config import RobotConfig
+from gvhc.safety.command_rules import JointLimitClamp, QuickCommandCheck, TargetRateLimit, TorqueClamp, VelocityClamp
+from gvhc.safety.state_rules import FallDetector, QuickStateCheck, StateSanity, StreamCheck, Watchdog
+from gvhc.safety.verdict import CLEAR, Decision, Level, Verdict, decide
 
 
 class CommandRule(Protocol):

@@ -10,10 +10,10 @@ from typing import Callable
 
 import numpy as np
 
-from gvhc_runtime.records import JointCommand, Mode, RobotState
-from safety.pin_model import PinModel
-from safety.support import support_margin
-from safety.verdict import Level, Verdict
+from gvhc.runtime.records import JointCommand, Mode, RobotState
+from gvhc.safety.pin_model import PinModel
+from gvhc.safety.support import support_margin
+from gvhc.safety.verdict import Level, Verdict
 
 
 class SelfCollisionRule:

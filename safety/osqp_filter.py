@@ -80,13 +80,13 @@ import osqp
 import pinocchio as pin
 import scipy.sparse as sp
 
-from gvhc_runtime.errors import GvhcError
-from gvhc_runtime.records import JointCommand, Mode, RobotState
-from gvhc_runtime.robot_config import RobotConfig
-from safety.command_rules import torque_bounds
-from safety.pin_model import PinModel
-from safety.support import support_polygon
-from safety.verdict import Level, Verdict
+from gvhc.runtime.errors import GvhcError
+from gvhc.runtime.records import JointCommand, Mode, RobotState
+from gvhc.runtime.robot_config import RobotConfig
+from gvhc.safety.command_rules import torque_bounds
+from gvhc.safety.pin_model import PinModel
+from gvhc.safety.support import support_polygon
+from gvhc.safety.verdict import Level, Verdict
 
 __all__ = ["OsqpFilter", "QpBuildError", "QpContext", "QpLayout", "QpProblem", "RowKind", "build_qp",
            "reduce_polygon"]

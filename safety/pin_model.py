@@ -33,9 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from gvhc_runtime.assets import mjcf_path
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.robot_config import RobotConfig
+from gvhc.runtime.assets import mjcf_path
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.robot_config import RobotConfig
 
 log = logging.getLogger(__name__)
 

@@ -10,9 +10,9 @@ import math
 
 import numpy as np
 
-from gvhc_runtime.records import RobotState
-from gvhc_runtime.robot_config import RobotConfig
-from safety.verdict import Level, Verdict
+from gvhc.runtime.records import RobotState
+from gvhc.runtime.robot_config import RobotConfig
+from gvhc.safety.verdict import Level, Verdict
 
 
 def all_finite(*arrays: np.ndarray) -> bool:

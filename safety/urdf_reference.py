@@ -14,8 +14,8 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from gvhc_runtime.assets import cache_root, download_wheel, sha256_file
-from gvhc_runtime.errors import AssetError
+from gvhc.runtime.assets import cache_root, download_wheel, sha256_file
+from gvhc.runtime.errors import AssetError
 
 PACKAGE = "example-robot-data"
 VERSION = "6.0.0"

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-from gvhc_runtime.records import Mode
+from gvhc.runtime.records import Mode
 
 
 class Level(IntEnum):

@@ -26,8 +26,8 @@ def torchscript_path() -> Path:
 @pytest.fixture(scope="session")
 def g1_onnx(tmp_path_factory: pytest.TempPathFactory, torchscript_path: Path) -> Path:
     """The unitree_rl_gym policy converted by the project's own importer."""
-    from gvhc_runtime.policy_config import load_policy_config
-    from offline.torchscript_import import import_torchscript
+    from gvhc.runtime.policy_config import load_policy_config
+    from gvhc.offline.torchscript_import import import_torchscript
 
     out = tmp_path_factory.mktemp("policy") / "unitree_rl_gym_g1.onnx"
     return import_torchscript(torchscript_path, out, load_policy_config(POLICY_YAML))
@@ -35,7 +35,7 @@ def g1_onnx(tmp_path_factory: pytest.TempPathFactory, torchscript_path: Path) ->
 
 @pytest.fixture(scope="session")
 def g1_cfg():
-    from gvhc_runtime.robot_config import load_robot_config
+    from gvhc.runtime.robot_config import load_robot_config
 
     return load_robot_config("g1_29dof")
 
@@ -43,7 +43,7 @@ def g1_cfg():
 @pytest.fixture(scope="session")
 def small_bench(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small synthetic benchmark (24 frames, 320x240): the offline tests' shared input."""
-    from offline.synthetic.render import SynthOptions, synthesize
+    from gvhc.offline.synthetic.render import SynthOptions, synthesize
 
     out = tmp_path_factory.mktemp("bench")
     return synthesize(SynthOptions(frames=24, width=320, height=240, seed=2), out, progress=lambda m: None)

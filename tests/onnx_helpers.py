@@ -12,7 +12,7 @@ import onnx.numpy_helper
 import yaml
 from onnx import TensorProto, helper
 
-from gvhc_runtime.policy_config import METADATA_KEY
+from gvhc.runtime.policy_config import METADATA_KEY
 from tests.conftest import POLICY_YAML
 
 
@@ -50,7 +50,7 @@ def motion_policy(tmp_path: Path, joint_pos: np.ndarray, joint_vel: np.ndarray, 
     time_step (1, 1) float; outputs actions = obs @ W (W random * weight_scale: zero by default) and the
     reference at frame clamp(floor(time_step), 0, T-1). motion: overrides of the config's motion entry (the
     graph keeps the standard tensor names); observations: the config's terms (default MOTION_OBS)."""
-    from gvhc_runtime.robot_config import load_robot_config
+    from gvhc.runtime.robot_config import load_robot_config
 
     rb = load_robot_config(robot)
     jp, jv, bq = (np.asarray(a, np.float32) for a in (joint_pos, joint_vel, body_quat_w))

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.log_reader import LogData, read_log
-from gvhc_runtime.log_writer import McapLogWriter
-from gvhc_runtime.records import JointCommand, RobotState
+from gvhc.runtime.log_reader import LogData, read_log
+from gvhc.runtime.log_writer import McapLogWriter
+from gvhc.runtime.records import JointCommand, RobotState
 from tests.conftest import ROOT
 
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
@@ -22,7 +22,7 @@ POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
 
 def gvhc(*args: str, timeout: float = 240.0, **kw) -> subprocess.CompletedProcess:
     """The real command line, from the repository root."""
-    return subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "gvhc.app.cli", *map(str, args)], capture_output=True, text=True,
                           cwd=ROOT, timeout=timeout, **kw)
 
 
@@ -39,7 +39,7 @@ def run_log(path: Path, *, duration: float, schedule: str, policy: bool = True, 
 def killed_run_log(path: Path, *, min_bytes: int = 400_000, min_s: float = 2.0) -> Path:
     """A long lockstep run SIGKILLed with its process group (so the log writer child dies too) once the
     log has grown: the file ends without a footer, possibly inside a chunk."""
-    args = [sys.executable, "-m", "gvhc_runtime.cli", "run", "--lockstep", "--duration", "120", "--schedule",
+    args = [sys.executable, "-m", "gvhc.app.cli", "run", "--lockstep", "--duration", "120", "--schedule",
             "stand@0,run@0.5", "--policy", str(POLICY), "--command", "vx=0.5", "--log", str(path), "--no-status"]
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     started = time.monotonic()

@@ -3,7 +3,7 @@ hand it a copy and keep their inputs to compare against."""
 
 from __future__ import annotations
 
-from gvhc_runtime.records import JointCommand, Mode, RobotState
+from gvhc.runtime.records import JointCommand, Mode, RobotState
 
 
 def filtered(layer, state: RobotState, cmd: JointCommand, mode: Mode = Mode.RUN) -> tuple[JointCommand, list]:

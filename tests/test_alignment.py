@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from offline.alignment import AlignmentError, automatic_alignment, keypoint_alignment
+from gvhc.offline.alignment import AlignmentError, automatic_alignment, keypoint_alignment
 
 
 def _random_similarity(rng):
@@ -55,9 +55,9 @@ def test_automatic_alignment_finds_floor_and_scale():
 def test_g1_standing_height_constant_matches_the_model():
     import mujoco
 
-    from bridges.mujoco_model import SimOptions, build_model, standing_height
-    from gvhc_runtime.robot_config import load_robot_config
-    from offline.alignment import G1_STANDING_HEIGHT_M
+    from gvhc.bridges.mujoco_model import SimOptions, build_model, standing_height
+    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.offline.alignment import G1_STANDING_HEIGHT_M
 
     cfg = load_robot_config("g1_29dof")
     model, idx = build_model(cfg, SimOptions())

@@ -13,16 +13,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gvhc_runtime.errors import ConfigError, GvhcError
-from offline.backends import (BackendError, BackendOptions, BackendUnavailable, PointMaps, check_point_maps,
+from gvhc.runtime.errors import ConfigError, GvhcError
+from gvhc.offline.backends import (BackendError, BackendOptions, BackendUnavailable, PointMaps, check_point_maps,
                               make_mask_backend, make_point_backend, parse_floats, parse_weights, prepare_inputs,
                               read_frames)
-from offline.backends.files import read_masks, read_point_maps, write_masks, write_point_maps
-from offline.backends.geometrycrafter import GeometryCrafterPoints, from_geometrycrafter_output
-from offline.backends.hub import hub_offline, local_weights, require
-from offline.backends.moge import MoGe2Points, from_moge_output, normalized_to_pixel_K, pixel_to_normalized_K
-from offline.backends.sam import Sam2Masks, Sam3Masks, first_frame_prompt
-from offline.synthetic.render import backproject, intrinsics
+from gvhc.offline.backends.files import read_masks, read_point_maps, write_masks, write_point_maps
+from gvhc.offline.backends.geometrycrafter import GeometryCrafterPoints, from_geometrycrafter_output
+from gvhc.offline.backends.hub import hub_offline, local_weights, require
+from gvhc.offline.backends.moge import MoGe2Points, from_moge_output, normalized_to_pixel_K, pixel_to_normalized_K
+from gvhc.offline.backends.sam import Sam2Masks, Sam3Masks, first_frame_prompt
+from gvhc.offline.synthetic.render import backproject, intrinsics
 from tests.conftest import ROOT
 
 T, H, W = 6, 48, 64
@@ -326,7 +326,7 @@ def test_prepare_inputs_with_sam2(tiny_sam2, tmp_path, no_network):
 
 def test_hub_offline_first_import_inside_is_not_left_offline():
     code = ("import os; os.environ.pop('HF_HUB_OFFLINE', None); os.environ.pop('TRANSFORMERS_OFFLINE', None)\n"
-            "from offline.backends.hub import hub_offline\n"
+            "from gvhc.offline.backends.hub import hub_offline\n"
             "with hub_offline():\n    import huggingface_hub.constants as c; inside = c.is_offline_mode()\n"
             "print(inside, c.is_offline_mode())")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)

@@ -13,7 +13,7 @@ from tests.onnx_helpers import constant_policy
 
 
 def _gvhc(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "gvhc.app.cli", *args], capture_output=True, text=True,
                           cwd=ROOT, timeout=120)
 
 
@@ -79,7 +79,7 @@ def _gvhc(*args: str):
     import subprocess
     import sys
 
-    return subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", *args], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "gvhc.app.cli", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
 
 
@@ -117,7 +117,7 @@ def test_logs_that_are_empty_or_hold_no_tick_say_so(tmp_path):
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
     _one_line_error(_gvhc("log", "info", str(empty)), "empty (0 bytes)")
-    from gvhc_runtime.log_writer import McapLogWriter
+    from gvhc.runtime.log_writer import McapLogWriter
 
     log = tmp_path / "none.mcap"
     w = McapLogWriter(log, n_motor=29, n_obs=0, n_action=0, metadata={})

@@ -14,13 +14,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridges import can_mit as mit
-from bridges.can_bridge import FAULT_NO_REPLY, CanBridge, CanBridgeConfig, load_can_config
-from bridges.can_sim_motor import SimMotor
-from gvhc_runtime.bridge import Bridge
-from gvhc_runtime.clock import WallClock
-from gvhc_runtime.errors import BridgeError, ConfigError
-from gvhc_runtime.records import JointCommand
+from gvhc.bridges import can_mit as mit
+from gvhc.bridges.can_bridge import FAULT_NO_REPLY, CanBridge, CanBridgeConfig, load_can_config
+from gvhc.bridges.can_sim_motor import SimMotor
+from gvhc.runtime.contracts import Bridge
+from gvhc.runtime.clock import WallClock
+from gvhc.runtime.errors import BridgeError, ConfigError
+from gvhc.runtime.records import JointCommand
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH_YAML = ROOT / "configs" / "can" / "bench_rig.yaml"

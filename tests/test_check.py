@@ -12,12 +12,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from gvhc_runtime.cli import main
-from robustness.executor import ProcessExecutor, RayExecutor, SerialExecutor
-from robustness.report import write_report
-from robustness.run_scenario import load_spec, run_scenario
-from robustness.scenarios import Scenario, nominal_values, plan, random_scenarios, select_factors
-from robustness.sweep import CheckPlan, run_check
+from gvhc.app.cli import main
+from gvhc.robustness.executor import ProcessExecutor, RayExecutor, SerialExecutor
+from gvhc.robustness.report import write_report
+from gvhc.robustness.run_scenario import load_spec, run_scenario
+from gvhc.robustness.scenarios import Scenario, nominal_values, plan, random_scenarios, select_factors
+from gvhc.robustness.sweep import CheckPlan, run_check
 from tests.conftest import ROOT
 from tests.onnx_helpers import constant_policy
 
@@ -135,9 +135,9 @@ def test_terrain_from_a_scene_file(spec, g1_cfg, tmp_path):
     under the start, a 10 cm block ahead; sampled into a heightfield, installed, stood on."""
     import trimesh
 
-    from bridges.scene_file import scene_xml
-    from gvhc_runtime.assets import mjcf_path
-    from robustness.terrain import install, sample_scene, stand_on
+    from gvhc.bridges.scene_file import scene_xml
+    from gvhc.runtime.assets import mjcf_path
+    from gvhc.robustness.terrain import install, sample_scene, stand_on
 
     floor = trimesh.creation.box(extents=[4.0, 4.0, 0.02])
     floor.apply_translation([0.0, 0.0, -0.01])
@@ -156,7 +156,7 @@ def test_terrain_from_a_scene_file(spec, g1_cfg, tmp_path):
     assert np.allclose(hf.start_pos, [0.1, -0.05, 0.06]) and np.allclose(hf.start_quat, start_quat)
     tspec = load_spec("g1_29dof", POLICY, None, hf)
     # the compiled model collides with the surface itself (a mesh geom would be its convex hull)
-    from gvhc_runtime.wiring import RunOptions, build_run
+    from gvhc.deploy.wiring import RunOptions, build_run
 
     run = build_run(RunOptions(policy=POLICY))
     try:

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bridges.mujoco_bridge import MujocoBridge
-from bridges.mujoco_model import SimOptions
-from gvhc_runtime.records import JointCommand
-from robustness.commands import CommandScript, sequence
-from robustness.perturb import PerturbedBridge, SensorNoise, apply_model_factors, quat_from_rotvec
-from robustness.scenarios import FACTORS, select_factors
-from controllers.velocity_command import VelocityCommand
+from gvhc.bridges.mujoco_bridge import MujocoBridge
+from gvhc.bridges.mujoco_model import SimOptions
+from gvhc.runtime.records import JointCommand
+from gvhc.robustness.commands import CommandScript, sequence
+from gvhc.robustness.perturb import PerturbedBridge, SensorNoise, apply_model_factors, quat_from_rotvec
+from gvhc.robustness.scenarios import FACTORS, select_factors
+from gvhc.controllers.velocity_command import VelocityCommand
 
 
 @pytest.fixture()
@@ -57,7 +57,7 @@ def test_motor_strength_scales_torque_and_limit(g1_cfg, pd_model):
         sim = MujocoBridge(g1_cfg, SimOptions(pd_model=pd_model))
         apply_model_factors(sim, {"motor_strength": s})
         sim.reset()
-        b = PerturbedBridge(sim, strength=s)
+        b = PerturbedBridge(sim, strength=s if pd_model == "implicit" else 1.0)
         b.write(_hold(g1_cfg, kp=2000.0))  # saturates every motor
         sim.step()
         vadr = sim.idx.dof_adr
@@ -137,8 +137,8 @@ def test_command_sequences_and_factor_table():
 
 
 def test_the_motor_law_is_the_g1_pd_clipped_to_the_effort_limit(g1_cfg):
-    """The explicit law tau = kp (q* - q) + kd (dq* - dq) + tau_ff, clipped, evaluated by MuJoCo's actuators
-    from the state at the start of each physics step; a later write changes it, a reset keeps it."""
+    """The explicit law tau = kp (q* - q) + kd (dq* - dq) + tau_ff, clipped, from the state at the start of
+    each physics step; a later write changes it, a reset keeps it."""
     rng = np.random.default_rng(3)
     sim = MujocoBridge(g1_cfg, SimOptions())
     vadr, qadr = sim.idx.dof_adr, sim.idx.qpos_adr

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offline.synthetic.corrupt import NONE, Corruption, corrupt_depth, corrupt_masks
+from gvhc.offline.synthetic.corrupt import NONE, Corruption, corrupt_depth, corrupt_masks
 
 
 def _scene(T=6, H=40, W=60):

@@ -20,8 +20,8 @@ import time
 import psutil
 import pytest
 
-from bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_, make_lowcmd
-from gvhc_runtime.records import JointCommand
+from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_, make_lowcmd
+from gvhc.runtime.records import JointCommand
 from tests.wire_helpers import ROOT, domain_for, free_port, gvhc, start_server, stop, transport_args
 
 needs_ss = pytest.mark.skipif(shutil.which("ss") is None, reason="needs ss (iproute2) to list sockets")
@@ -97,7 +97,7 @@ from cyclonedds.core import Policy, Qos
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
-from bridges.unitree_hg import TOPIC_LOWSTATE, LowState_, crc_ok
+from gvhc.bridges.unitree_hg import TOPIC_LOWSTATE, LowState_, crc_ok
 dp = DomainParticipant(int(sys.argv[1]))
 reader = DataReader(dp, Topic(dp, TOPIC_LOWSTATE, LowState_), qos=Qos(Policy.Reliability.BestEffort))
 good, end = 0, time.monotonic() + 15
@@ -149,8 +149,8 @@ def _check_foreign_publisher(bridge, send_foreign, expected: str) -> None:
 
 
 def test_foreign_publisher_over_dds_names_the_writer(g1_cfg):
-    from bridges.g1_bridge import G1Bridge
-    from bridges.transport import DdsTransport
+    from gvhc.bridges.g1_bridge import G1Bridge
+    from gvhc.bridges.transport import DdsTransport
 
     dom = domain_for("foreign-dds")
     runtime_side, other_side = DdsTransport(dom), DdsTransport(dom)  # two participants
@@ -167,8 +167,8 @@ def test_foreign_publisher_over_dds_names_the_writer(g1_cfg):
 def test_foreign_publisher_over_zenoh_names_the_writer_or_says_it_cannot(g1_cfg):
     import zenoh
 
-    from bridges.g1_bridge import G1Bridge
-    from bridges.transport import ZENOH_UNIDENTIFIED, ZenohEndpoints, ZenohTransport, zenoh_config
+    from gvhc.bridges.g1_bridge import G1Bridge
+    from gvhc.bridges.transport import ZENOH_UNIDENTIFIED, ZenohEndpoints, ZenohTransport, zenoh_config
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     runtime_side = ZenohTransport(ZenohEndpoints("peer", (ep,), ()))
@@ -192,7 +192,7 @@ def test_foreign_publisher_over_zenoh_names_the_writer_or_says_it_cannot(g1_cfg)
 
 
 def test_dds_transport_confines_its_own_sockets_and_leaves_a_users_config_alone(monkeypatch):
-    from bridges.transport import DdsTransport, cyclone_config
+    from gvhc.bridges.transport import DdsTransport, cyclone_config
 
     monkeypatch.delenv("CYCLONEDDS_URI", raising=False)
     tr = DdsTransport(domain_for("confine"))

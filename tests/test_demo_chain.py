@@ -1,5 +1,5 @@
 """`make demo`, shortened: the whole chain on a tiny video (24 frames, 320x240) with a few seconds of
-deployment, through the same module scripts/demo.sh runs (offline/demo.py). Then the recovered path
+deployment, through the same module scripts/demo.sh runs (app/demo.py). Then the recovered path
 followed in lockstep MuJoCo in the recovered scene, and the demo's log replayed."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from offline.demo import Demo, DemoOptions, render_video, synth_key
+from gvhc.app.demo import Demo, DemoOptions, render_video, synth_key
 from tests.conftest import ROOT
 
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
@@ -27,7 +27,7 @@ def _run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    p = _run("-m", "offline.demo", "--out", str(out), *ARGS)
+    p = _run("-m", "gvhc.app.demo", "--out", str(out), *ARGS)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     return out, json.loads((out / "summary.json").read_text()), p.stdout
 
@@ -88,7 +88,7 @@ def test_the_recovered_path_is_followed_in_lockstep_in_the_recovered_scene(demo,
     out, _, _ = demo
     run = out / "run"
     summary = tmp_path / "s.json"
-    p = _run("-m", "gvhc_runtime.cli", "run", "--scene", str(run / "scene_reference.xml"), "--policy", str(POLICY),
+    p = _run("-m", "gvhc.app.cli", "run", "--scene", str(run / "scene_reference.xml"), "--policy", str(POLICY),
              "--follow", str(run / "reference.npz"), "--lockstep", "--duration", "6", "--no-status",
              "--summary-json", str(summary))
     assert p.returncode == 0, p.stderr
@@ -102,12 +102,12 @@ def test_the_recovered_path_is_followed_in_lockstep_in_the_recovered_scene(demo,
 
 def test_the_demo_log_replays_identically(demo):
     out, _, _ = demo
-    p = _run("-m", "gvhc_runtime.cli", "replay", str(out / "run.mcap"), "--mode", "policy")
+    p = _run("-m", "gvhc.app.cli", "replay", str(out / "run.mcap"), "--mode", "policy")
     assert p.returncode == 0 and "IDENTICAL" in p.stdout + p.stderr, p.stdout + p.stderr
 
 
 def test_the_remote_is_timed_from_the_reference_and_a_bad_deployment_is_named():
-    from offline.demo import plan, verdict
+    from gvhc.app.demo import plan, verdict
 
     pl = plan(DemoOptions(), reference_s=3.0, start=6.0)
     assert (pl.start, pl.a, pl.select, pl.end) == (6.0, 10.0, 15.9, 17.4)
@@ -123,10 +123,10 @@ def test_the_recovered_reference_loads_in_the_tracking_environment_at_its_start_
     recovered terrain, where the deployment scene puts the G1."""
     import numpy as np
 
-    from bridges.scene_file import load_scene
-    from gvhc_runtime.observations import quat_yaw
-    from offline.train.config import RandomizationConfig, TrainConfig
-    from offline.train.env import TrackingEnv
+    from gvhc.bridges.scene_file import load_scene
+    from gvhc.runtime.observations import quat_yaw
+    from gvhc.offline.train.config import RandomizationConfig, TrainConfig
+    from gvhc.offline.train.env import TrackingEnv
 
     run = demo[0] / "run"
     still = RandomizationConfig(start_pos_m=0.0, start_yaw_rad=0.0, start_joint_rad=0.0, push_velocity_m_s=0.0)

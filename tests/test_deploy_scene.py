@@ -7,11 +7,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from bridges.mujoco_bridge import MujocoBridge
-from bridges.mujoco_model import SimOptions
-from bridges.scene_file import load_scene
-from gvhc_runtime.records import JointCommand
-from offline.deploy_scene import DeploySceneError, write_deploy_scene
+from gvhc.bridges.mujoco_bridge import MujocoBridge
+from gvhc.bridges.mujoco_model import SimOptions
+from gvhc.bridges.scene_file import load_scene
+from gvhc.runtime.records import JointCommand
+from gvhc.offline.deploy_scene import DeploySceneError, write_deploy_scene
 from tests.test_path_follow import write_reference
 
 YAW = 0.6

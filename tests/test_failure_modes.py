@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from offline.reconstruct import ReconstructOptions, reconstruct
-from offline.registration import RegistrationConfig
+from gvhc.offline.reconstruct import ReconstructOptions, reconstruct
+from gvhc.offline.registration import RegistrationConfig
 
 GAPS = (1, 2, 4, 8, 16)
 
@@ -42,8 +42,8 @@ def _mesh_in_truth(run: Path, bench: Path) -> np.ndarray:
     what is measured is the mesh's shape, not the automatic scale)."""
     import trimesh
 
-    from offline.eval_reconstruction import aligned_to_truth
-    from offline.run_dir import RunDir
+    from gvhc.offline.eval_reconstruction import aligned_to_truth
+    from gvhc.offline.run_dir import RunDir
 
     rd = RunDir(run)
     cams = np.load(bench / "cameras.npz")["T_world_cam"]
@@ -62,7 +62,7 @@ def test_dilation_keeps_ghost_limbs_out_of_the_mesh(small_bench, tmp_path):
     registered, they smear into ghost geometry. The dilated static mask (eq. 3) keeps more of it out."""
     import cv2
 
-    from offline.eval_reconstruction import distance_to_boxes
+    from gvhc.offline.eval_reconstruction import distance_to_boxes
 
     masks = np.load(small_bench / "masks.npz")["masks"]
     # an under-segmenting mask: 2 px short all round, so at this size the arms and shins vanish from it
@@ -103,7 +103,7 @@ def test_texture_poor_frames_are_reported_not_invented(small_bench, tmp_path):
 def test_a_scene_that_changes_mid_video_is_detected(tmp_path):
     """A prop that moves half-way leaves static geometry that before and after cannot both be: the
     consistency stage says between which frames, and finds nothing on the unchanged scene."""
-    from offline.synthetic.render import SynthOptions, synthesize
+    from gvhc.offline.synthetic.render import SynthOptions, synthesize
 
     moved = synthesize(SynthOptions(frames=24, width=320, height=240, seed=2, move_prop_at=12), tmp_path / "gt",
                        progress=lambda m: None)

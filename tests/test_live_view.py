@@ -19,8 +19,8 @@ import pytest
 import websockets
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from gvhc_runtime.log_reader import read_log
-from replay.live_view import SUBPROTOCOL
+from gvhc.runtime.log_reader import read_log
+from gvhc.replay.live_view import SUBPROTOCOL
 from tests.conftest import ROOT
 from tests.replay_helpers import POLICY, gvhc, run_log
 
@@ -107,7 +107,7 @@ def test_gvhc_run_live_streams_to_a_websocket_client(tmp_path: Path) -> None:
     port = free_port()
     log = tmp_path / "live.mcap"
     run = subprocess.Popen(
-        [sys.executable, "-m", "gvhc_runtime.cli", "run", "--policy", str(POLICY), "--command", "vx=0.5",
+        [sys.executable, "-m", "gvhc.app.cli", "run", "--policy", str(POLICY), "--command", "vx=0.5",
          "--duration", "6", "--schedule", "stand@0,run@2", "--live", f"127.0.0.1:{port}", "--log", str(log),
          "--no-status"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -147,7 +147,7 @@ def test_replay_state_into_the_live_view(sim_log: Path) -> None:
     """A file plays into the same live view: ticks in order, the events with their reasons, the policy."""
     port = free_port()
     play = subprocess.Popen(
-        [sys.executable, "-m", "gvhc_runtime.cli", "replay", str(sim_log), "--mode", "state", "--live", str(port),
+        [sys.executable, "-m", "gvhc.app.cli", "replay", str(sim_log), "--mode", "state", "--live", str(port),
          "--speed", "1", "--wait-client", "60"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         channels, got = asyncio.run(_collect(port, seconds=3.5))

@@ -25,14 +25,14 @@ from mcap.reader import make_reader
 from mcap.records import Schema
 from mcap.writer import Writer
 
-from gvhc_runtime.errors import GvhcError, LogFormatError
-from gvhc_runtime.log_info import format_log_info
-from gvhc_runtime.log_reader import TOPICS, MCAP_MAGIC, LogData, decode_protobuf, proto_fields, read_log
-from gvhc_runtime.log_writer import (
+from gvhc.runtime.errors import GvhcError, LogFormatError
+from gvhc.runtime.log_info import format_log_info
+from gvhc.runtime.log_reader import TOPICS, MCAP_MAGIC, LogData, decode_protobuf, proto_fields, read_log
+from gvhc.runtime.log_writer import (
     F_BASE, F_FAULT, F_HEIGHT, F_POLICY, F_TEMP, PROTO_CHANNELS, Layout, McapLogWriter, _McapSink,
     proto_schema,
 )  # fmt: skip
-from gvhc_runtime.records import BasePose, JointCommand, Mode, RobotState
+from gvhc.runtime.records import BasePose, JointCommand, Mode, RobotState
 
 N_MOTOR, N_OBS, N_ACTION = 29, 47, 12
 T = 2000
@@ -448,8 +448,8 @@ _KILLED_SCRIPT = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from gvhc_runtime.log_writer import McapLogWriter
-    from gvhc_runtime.records import JointCommand, RobotState
+    from gvhc.runtime.log_writer import McapLogWriter
+    from gvhc.runtime.records import JointCommand, RobotState
 
     n = 29
     w = McapLogWriter(sys.argv[1], n_motor=n, n_obs=47, n_action=12, metadata={"run_args": "[]"})

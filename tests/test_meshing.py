@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offline.meshing import MeshConfig, aggregate, mesh_points, write_stl
+from gvhc.offline.meshing import MeshConfig, aggregate, mesh_points, write_stl
 
 
 def test_mesh_of_a_floor_with_a_block_lies_on_the_surface(tmp_path):

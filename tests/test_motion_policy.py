@@ -10,12 +10,12 @@ import sys
 import numpy as np
 import pytest
 
-from controllers.policy import PolicyController
-from gvhc_runtime.errors import ConfigError, PolicyError
-from gvhc_runtime.observations import quat_yaw, yaw_rotate
-from gvhc_runtime.onnx_policy import OnnxPolicy
-from gvhc_runtime.policy_config import METADATA_KEY, load_policy_config, policy_config_from_metadata
-from gvhc_runtime.records import JointCommand, RobotState
+from gvhc.controllers.policy import PolicyController
+from gvhc.runtime.errors import ConfigError, PolicyError
+from gvhc.runtime.observations import quat_yaw, yaw_rotate
+from gvhc.runtime.onnx_policy import OnnxPolicy
+from gvhc.runtime.policy_config import METADATA_KEY, load_policy_config, policy_config_from_metadata
+from gvhc.runtime.records import JointCommand, RobotState
 from tests.conftest import ROOT
 from tests.onnx_helpers import constant_policy, motion_policy
 
@@ -200,8 +200,8 @@ def test_frame_counter_clamps_at_the_end_and_restarts_at_engage(tmp_path, g1_cfg
 
 
 def test_gvhc_run_plays_a_motion_policy(tmp_path):
-    from gvhc_runtime.log_reader import read_log
-    from gvhc_runtime.robot_config import load_robot_config
+    from gvhc.runtime.log_reader import read_log
+    from gvhc.runtime.robot_config import load_robot_config
 
     t_n = 40  # 0.8 s at 50 Hz: the reference ends inside the 1.5 s of RUN
     q0 = load_robot_config("g1_29dof").q_default
@@ -210,7 +210,7 @@ def test_gvhc_run_plays_a_motion_policy(tmp_path):
     quat = np.tile(_tilted(0.3, 0.0, 0.0), (t_n, 2, 1))
     path = motion_policy(tmp_path, jp, jv, quat)
     log = tmp_path / "run.mcap"
-    p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--policy", str(path), "--lockstep",
+    p = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--policy", str(path), "--lockstep",
                         "--duration", "2", "--schedule", "stand@0,run@0.5", "--log", str(log), "--no-status"],
                        capture_output=True, text=True, cwd=ROOT, timeout=180)
     assert p.returncode == 0, p.stderr

@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 
-from controllers.policy import PolicyController
-from gvhc_runtime.observations import projected_gravity
-from gvhc_runtime.onnx_policy import OnnxPolicy
-from gvhc_runtime.records import JointCommand, RobotState
+from gvhc.controllers.policy import PolicyController
+from gvhc.runtime.observations import projected_gravity
+from gvhc.runtime.onnx_policy import OnnxPolicy
+from gvhc.runtime.records import JointCommand, RobotState
 
 
 def _random_state(rng: np.random.Generator, n: int) -> RobotState:

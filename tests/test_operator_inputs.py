@@ -9,18 +9,23 @@ import time
 import numpy as np
 import zenoh
 
-from bridges.operator_inputs import KEY_MODE, KEY_VELOCITY, KeyboardOperator
-from bridges.transport import ZenohEndpoints, zenoh_config
-from gvhc_runtime.records import Mode
-from gvhc_runtime.wiring import RunOptions, build_run
+from gvhc.bridges.operator_inputs import KEY_MODE, KEY_VELOCITY, KeyboardOperator
+from gvhc.bridges.transport import ZenohEndpoints, zenoh_config
+from gvhc.runtime.records import Mode
+from gvhc.deploy.wiring import RunOptions, build_run
 from tests.wire_helpers import POLICY, free_port
 
 
 def test_keyboard_keys_become_modes_and_velocity():
-    run = build_run(RunOptions(policy=POLICY, schedule=""))
+    made = []
+
+    def keyboard(parts):  # the operator steers RUN's velocity command, which exists only inside the build
+        made.append(KeyboardOperator(parts.policy_controller.velocity, [0.8, 0.5, 1.57], stream=io.StringIO("")))
+        return made[0]
+
+    run = build_run(RunOptions(policy=POLICY, schedule=""), operators=(keyboard,))
+    kb = made[0]
     cmd = run.policy_controller.command  # what the policy sees: the keys' command, rate-limited
-    kb = KeyboardOperator(run.policy_controller.velocity, [0.8, 0.5, 1.57], stream=io.StringIO(""))
-    run.runtime.operators = [kb]
     try:
         kb.key("s")
         run.runtime.run(2.5)

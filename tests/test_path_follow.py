@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.path_follow import FollowConfig, FollowOperator, RootPath, clamp_command, distance_to_path, \
+from gvhc.controllers.path_follow import FollowConfig, FollowOperator, RootPath, clamp_command, distance_to_path, \
     follow_command, load_root_path, path_from_samples, project, smooth, wrap, yaw_of  # fmt: skip
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.records import BasePose, Mode
-from controllers.velocity_command import VelocityCommand
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.records import BasePose, Mode
+from gvhc.controllers.velocity_command import VelocityCommand
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
@@ -196,7 +196,7 @@ def test_bad_reference_files_are_one_line_errors(tmp_path):
 
 
 def _gvhc(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "gvhc.app.cli", *args], capture_output=True, text=True,
                           cwd=ROOT, timeout=300)
 
 

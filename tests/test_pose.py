@@ -7,14 +7,14 @@ import pytest
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
-from offline.pose.fit import FitConfig, FrameFitter, solve_box, thin
-from offline.pose.interp import bridge, bridge_quat, continuous_quat, slerp, spline
-from offline.pose.visibility import Camera, visible
+from gvhc.offline.pose.fit import FitConfig, FrameFitter, solve_box, thin
+from gvhc.offline.pose.interp import bridge, bridge_quat, continuous_quat, slerp, spline
+from gvhc.offline.pose.visibility import Camera, visible
 
 
 @pytest.fixture(scope="module")
 def pose_model(g1_cfg):
-    from offline.pose.model import PoseModel
+    from gvhc.offline.pose.model import PoseModel
 
     return PoseModel(g1_cfg)
 

@@ -11,9 +11,9 @@ import sys
 
 import pytest
 
-from gvhc_runtime.realtime import RealtimeOptions, default_cpu, enter_tick, prepare, problem_line
-from gvhc_runtime.records import Mode
-from gvhc_runtime.wiring import RunOptions, build_run
+from gvhc.runtime.realtime import RealtimeOptions, default_cpu, enter_tick, prepare, problem_line
+from gvhc.runtime.records import Mode
+from gvhc.deploy.wiring import RunOptions, build_run
 from tests.conftest import ROOT
 
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
@@ -50,7 +50,7 @@ def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
     # in a child: SCHED_FIFO and mlockall must not leak into the test process
     code = (
         "import json, os\n"
-        "from gvhc_runtime.realtime import RealtimeOptions, prepare, enter_tick\n"
+        "from gvhc.runtime.realtime import RealtimeOptions, prepare, enter_tick\n"
         "o = RealtimeOptions(priority=30, cpu=0)\n"
         "r = prepare(o, 'runtime')\n"
         "recv = os.sched_getparam(0).sched_priority\n"
@@ -79,7 +79,7 @@ def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
 def test_a_refusal_is_one_line_with_the_fix_or_an_error_when_required():
     code = (
         "import os, resource, json\n"
-        "from gvhc_runtime.realtime import RealtimeOptions, RealtimeError, prepare, problem_line\n"
+        "from gvhc.runtime.realtime import RealtimeOptions, RealtimeError, prepare, problem_line\n"
         "resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))\n"
         "resource.setrlimit(resource.RLIMIT_MEMLOCK, (0, 0))\n"
         "if os.geteuid() == 0:\n"
@@ -117,19 +117,19 @@ def test_bad_realtime_flags_are_one_line_errors():
     for args, msg in ((["--rt-priority", "0"], "--rt-priority 0"), (["--cpu", "999"], "--cpu 999"),
                       (["--rate", "0"], "--rate 0"), (["--duration", "nan"], "--duration nan"),
                       (["--duration", "-5"], "--duration -5.0")):
-        p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", *args], cwd=ROOT, capture_output=True,
+        p = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", *args], cwd=ROOT, capture_output=True,
                            text=True, timeout=60)
         assert p.returncode == 2 and msg in p.stderr and "Traceback" not in p.stderr, p.stderr
 
 
 def test_a_wall_clock_run_records_its_scheduling(tmp_path):
     summary, log = tmp_path / "s.json", tmp_path / "run.mcap"
-    p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--duration", "1.5", "--schedule", "stand@0",
+    p = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--duration", "1.5", "--schedule", "stand@0",
                         "--no-status", "--summary-json", str(summary), "--log", str(log)],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     s = json.loads(summary.read_text())
-    from gvhc_runtime.log_reader import read_log
+    from gvhc.runtime.log_reader import read_log
 
     meta = json.loads(read_log(log).metadata["realtime"])
     assert meta["policy"] == s["realtime"]["policy"] and meta["cpus"] == s["realtime"]["cpus"]
@@ -145,14 +145,14 @@ def test_the_exit_status_says_when_safety_damped_or_the_robot_fell(tmp_path):
     # a policy that throws the legs to one side: the G1 tips over, tilt forces DAMP
     onnx, cfg = constant_policy(tmp_path, np.array([2.0, 1.5, 0.0, -1.0, 1.0, 0.5] * 2))
     summary = tmp_path / "s.json"
-    p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--lockstep", "--policy", str(onnx),
+    p = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--lockstep", "--policy", str(onnx),
                         "--policy-config", str(cfg), "--duration", "6", "--schedule", "stand@0,run@2", "--no-status",
                         "--summary-json", str(summary)], cwd=ROOT, capture_output=True, text=True, timeout=120)
     s = json.loads(summary.read_text())
     assert p.returncode == 1 and not s["ok"], (p.returncode, s["exit_reason"])
     assert s["safety_forced"] and s["exit_reason"] in p.stderr
     # the operator's own DAMP (no safety) ends ok, even though the G1 sinks in it
-    p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--lockstep", "--duration", "4",
+    p = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--lockstep", "--duration", "4",
                         "--schedule", "stand@0,damp@2", "--no-status", "--summary-json", str(summary)],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     s = json.loads(summary.read_text())

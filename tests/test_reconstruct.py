@@ -10,7 +10,7 @@ from tests.conftest import ROOT
 
 
 def _gvhc(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "gvhc.app.cli", *args], capture_output=True, text=True,
                           cwd=ROOT, timeout=600)
 
 
@@ -63,7 +63,7 @@ def test_reconstruct_names_a_missing_input(tmp_path):
 def test_every_parameter_is_settable_and_a_bad_setting_is_named():
     import pytest
 
-    from offline.reconstruct import ReconstructError, ReconstructOptions, with_overrides
+    from gvhc.offline.reconstruct import ReconstructError, ReconstructOptions, with_overrides
 
     o = with_overrides(ReconstructOptions(), ["mesh.poisson_depth=8", "registration.scale=false",
                                               "registration.gaps=1,2,4", "consistency.tol_m=0.1"])

@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from offline.contacts import ContactConfig, clean_runs, detect_contacts, foot_clearance, sole_points
-from offline.reference import Reference, angular_velocity, body_trajectories, mujoco_body_names, resample
-from offline.repair import RepairConfig, repair
-from offline.terrain import HeightMap, height_map
+from gvhc.offline.contacts import ContactConfig, clean_runs, detect_contacts, foot_clearance, sole_points
+from gvhc.offline.reference import Reference, angular_velocity, body_trajectories, mujoco_body_names, resample
+from gvhc.offline.repair import RepairConfig, repair
+from gvhc.offline.terrain import HeightMap, height_map
 from tests.conftest import ROOT
 
 
 @pytest.fixture(scope="module")
 def pin_model(g1_cfg):
-    from safety.pin_model import PinModel
+    from gvhc.safety.pin_model import PinModel
 
     return PinModel(g1_cfg)
 
@@ -59,7 +59,7 @@ def test_angular_velocity_of_a_constant_rotation_rate():
 def test_body_order_is_mujocos_and_fk_matches_mujoco(g1_cfg, pin_model):
     import mujoco
 
-    from gvhc_runtime.assets import mjcf_path
+    from gvhc.runtime.assets import mjcf_path
 
     names = mujoco_body_names(g1_cfg)
     assert names[0] == "pelvis" and len(names) == 30
@@ -174,7 +174,7 @@ def test_repair_separates_self_colliding_links(pin_model, g1_cfg):
 
 
 def _gvhc(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "gvhc.app.cli", *args], capture_output=True, text=True,
                           cwd=ROOT, timeout=timeout, env={**__import__("os").environ, "MUJOCO_GL": "egl"})
 
 
@@ -236,7 +236,7 @@ def test_eval_motion_on_the_small_benchmark(small_run, tmp_path):
 def test_a_small_benchmark_under_the_default_corruption(tmp_path):
     """Issues 5 and 6 end to end on corrupted inputs: depth scale and shift drift, a per-frame warp, noise,
     holes at depth edges, a limb missed on some masks and whole masks missed; scored against the truth."""
-    from offline.synthetic.corrupt import write_corrupted
+    from gvhc.offline.synthetic.corrupt import write_corrupted
 
     gt = tmp_path / "gt"  # 640x360: at 320x240 the corrupted robot is too few points for the joint figures
     p = _gvhc("synth", "--scene", "blocks", "--out", str(gt), "--frames", "24", "--width", "640", "--height", "360",

@@ -8,7 +8,7 @@ import imageio.v2 as iio
 import numpy as np
 import pytest
 
-from offline.registration import Registration, RegistrationConfig, kabsch, register
+from gvhc.offline.registration import Registration, RegistrationConfig, kabsch, register
 
 CFG = RegistrationConfig(gaps=(1, 2, 4, 8, 16))
 
@@ -49,7 +49,7 @@ def test_kabsch_recovers_a_known_transform():
 
 
 def test_pose_graph_solves_per_frame_scale_and_keeps_frame_0_at_one():
-    from offline.registration import Edge, sim_matrix, sim_parts, solve_pose_graph
+    from gvhc.offline.registration import Edge, sim_matrix, sim_parts, solve_pose_graph
 
     rng = np.random.default_rng(1)
     n = 6
@@ -83,7 +83,7 @@ def _walk(n: int) -> np.ndarray:
 
 
 def _edge(T: np.ndarray, a: int, b: int, off_m: float = 0.0, inliers: int = 500):
-    from offline.registration import Edge
+    from gvhc.offline.registration import Edge
 
     T_ab = T[b] @ np.linalg.inv(T[a])
     T_ab[0, 3] += off_m
@@ -93,7 +93,7 @@ def _edge(T: np.ndarray, a: int, b: int, off_m: float = 0.0, inliers: int = 500)
 def test_a_wrong_long_edge_is_judged_by_the_fewest_hop_chain_of_short_ones():
     """Wrong wide-gap edges agree with each other (a floor fits any in-plane shift); the short edges decide.
     Here the gap-4 edge's two gap-2 halves are missing, so only a chain of gap-1 edges can expose it."""
-    from offline.registration import verify_edges
+    from gvhc.offline.registration import verify_edges
 
     T = _walk(13)
     edges = [_edge(T, a, a + 1) for a in range(8)] + [_edge(T, a, a + 2) for a in range(3, 7)]
@@ -108,7 +108,7 @@ def test_a_wrong_long_edge_is_judged_by_the_fewest_hop_chain_of_short_ones():
 def test_a_frame_whose_short_edge_failed_is_checked_through_its_incoming_edges():
     """Frame 4's gap-1 edge failed. Its gap-2 edge is checked backwards through frame 3 (3 -> 4 reversed,
     then 3 -> 5 -> 6), so a wrong one neither survives nor vouches for the frame's longer edges."""
-    from offline.registration import verify_edges
+    from gvhc.offline.registration import verify_edges
 
     T = _walk(13)
     edges = [_edge(T, a, a + 1) for a in range(12) if a != 4]
@@ -131,7 +131,7 @@ def test_registration_undoes_per_frame_depth_scale_drift(bench):
         reg = register(frames, drifted, valid, masks, RegistrationConfig(gaps=CFG.gaps, scale=scale))
         errs[scale] = float(_ate(reg, cams).mean())
         if scale:
-            from offline.registration import sim_parts
+            from gvhc.offline.registration import sim_parts
 
             s = sim_parts(reg.T_cam_world)[0]  # x_t = s_t R_t y + t_t: s_t is frame t's depth scale
             assert np.abs(s / drift - 1.0).max() < 0.01, (s, drift)
@@ -165,7 +165,7 @@ def test_frames_without_usable_geometry_are_reported_not_invented(bench):
 
 
 def test_automatic_alignment_on_the_registered_benchmark(bench):
-    from offline.alignment import automatic_alignment
+    from gvhc.offline.alignment import automatic_alignment
 
     frames, points, valid, masks, cams = _load(bench)
     reg = register(frames, points, valid, masks, CFG)
@@ -184,9 +184,9 @@ def test_scene_chain_registration_alignment_mesh_matches_the_true_scene(bench):
     the benchmark's world, lies on its props and floor."""
     import json
 
-    from offline.alignment import automatic_alignment
-    from offline.meshing import aggregate, mesh_points
-    from offline.registration import static_masks
+    from gvhc.offline.alignment import automatic_alignment
+    from gvhc.offline.meshing import aggregate, mesh_points
+    from gvhc.offline.registration import static_masks
     from tests.test_synthetic import _distance_to_scene
 
     frames, points, valid, masks, cams = _load(bench)
@@ -207,7 +207,7 @@ def test_scene_chain_registration_alignment_mesh_matches_the_true_scene(bench):
 def test_registration_undoes_a_smooth_per_frame_depth_warp(bench):
     """The default corruption's warp (2 %, random phase per frame) bends each frame's geometry; a similarity per
     frame leaves the bend as camera error, the (opt-in) per-frame depth-bend refinement removes most of it."""
-    from offline.synthetic.corrupt import Corruption, corrupt_depth
+    from gvhc.offline.synthetic.corrupt import Corruption, corrupt_depth
 
     frames, points, valid, masks, cams = _load(bench)
     warped, ok = corrupt_depth(points, valid, Corruption(0.0, 0.0, 0.02, 0.0, 10.0, 0.0, 0.0), np.random.default_rng(0))

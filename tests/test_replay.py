@@ -13,12 +13,12 @@ import numpy as np
 import onnx
 import pytest
 
-from gvhc_runtime.log_reader import read_log
-from replay.frames import Frame
-from replay.policy_check import check_policy
-from replay.run_meta import run_meta
-from replay.sim_check import check_sim
-from replay.state_play import play_states
+from gvhc.runtime.log_reader import read_log
+from gvhc.replay.frames import Frame
+from gvhc.replay.policy_check import check_policy
+from gvhc.replay.run_meta import run_meta
+from gvhc.replay.sim_check import check_sim
+from gvhc.replay.state_play import play_states
 from tests.conftest import ROOT
 from tests.replay_helpers import POLICY, as_robot_log, gvhc, killed_run_log, read, run_log
 
@@ -117,11 +117,11 @@ def test_a_robot_log_replays_without_dds(sim_log: Path, tmp_path: Path) -> None:
     """A log as a G1 over DDS writes it (no ground truth) replays in every mode in a process where the
     robot transports cannot even be imported."""
     robot_log = as_robot_log(read_log(sim_log), tmp_path / "robot.mcap")
-    blocked = ["cyclonedds", "zenoh", "can", "bridges.transport", "bridges.g1_bridge", "bridges.unitree_hg"]
+    blocked = ["cyclonedds", "zenoh", "can", "gvhc.bridges.transport", "gvhc.bridges.g1_bridge", "gvhc.bridges.unitree_hg"]
     script = (
         "import sys\n"
         f"for m in {blocked!r}: sys.modules[m] = None  # importing any of them now fails\n"
-        "from gvhc_runtime.cli import main\n"
+        "from gvhc.app.cli import main\n"
         f"log = {str(robot_log)!r}\n"
         "codes = [main(['replay', log, '--mode', m, '--speed', '50']) for m in ('policy', 'sim', 'state')]\n"
         "print('codes', codes)\n"
@@ -216,9 +216,9 @@ def test_bad_inputs_are_one_line_errors(sim_log: Path, tmp_path: Path) -> None:
 
 def test_the_log_keeps_the_recurrent_state_exactly(tmp_path: Path) -> None:
     """The /policy field the policy replay feeds from: written bit for bit, only on policy ticks."""
-    from gvhc_runtime.errors import LogFormatError
-    from gvhc_runtime.log_writer import McapLogWriter
-    from gvhc_runtime.records import JointCommand, RobotState
+    from gvhc.runtime.errors import LogFormatError
+    from gvhc.runtime.log_writer import McapLogWriter
+    from gvhc.runtime.records import JointCommand, RobotState
 
     rng = np.random.default_rng(1)
     sent = []

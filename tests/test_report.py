@@ -18,8 +18,8 @@ import pytest
 import websockets
 from PIL import Image
 
-from gvhc_runtime.log_reader import read_log
-from replay.report import pair_verdicts, write_report
+from gvhc.runtime.log_reader import read_log
+from gvhc.replay.report import pair_verdicts, write_report
 from tests.replay_helpers import gvhc, run_log
 
 PLOTS = ["Joint positions: commanded vs measured", "Torques against their limits", "Peak torque per joint",

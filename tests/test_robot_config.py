@@ -6,9 +6,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from bridges.mujoco_model import SimOptions, build_model
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.robot_config import load_robot_config
+from gvhc.bridges.mujoco_model import SimOptions, build_model
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.robot_config import load_robot_config
 
 
 @pytest.mark.parametrize("name", ["g1_29dof", "g1_23dof"])
@@ -41,3 +41,31 @@ def test_default_pose_inside_limits_and_unknown_robot():
     assert np.all(cfg.q_default >= cfg.q_lower) and np.all(cfg.q_default <= cfg.q_upper)
     with pytest.raises(ConfigError, match="unknown robot 'g2'"):
         load_robot_config("g2")
+
+
+def test_the_23dof_config_is_the_29dof_one_with_six_joints_locked():
+    full, locked = load_robot_config("g1_29dof"), load_robot_config("g1_23dof")
+    a, b = full.model_dump(mode="json"), locked.model_dump(mode="json")
+    differ = {k for k in a if a[k] != b[k]}
+    assert differ == {"name", "mode_machine", "locked_joints"}
+    assert len(locked.locked_joints) == 6 and locked.mode_machine == 4
+
+
+def test_extends_merges_mappings_and_names_bad_input(tmp_path):
+    child = tmp_path / "g1_soft.yaml"
+    child.write_text("extends: g1_29dof\nname: g1_soft\nsafety:\n  max_tilt_rad: 0.8\n")
+    cfg = load_robot_config(child)
+    base = load_robot_config("g1_29dof")
+    assert cfg.safety.max_tilt_rad == 0.8  # one key of a mapping replaced ...
+    assert cfg.safety.watchdog_ticks == base.safety.watchdog_ticks  # ... the rest of it kept
+    assert cfg.joint_names == base.joint_names and cfg.source == child
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\nname: a\n")
+    (tmp_path / "b.yaml").write_text("extends: a.yaml\nname: b\n")
+    with pytest.raises(ConfigError, match="a cycle"):
+        load_robot_config(tmp_path / "a.yaml")
+    (tmp_path / "c.yaml").write_text("extends: g7\n")
+    with pytest.raises(ConfigError, match="unknown robot 'g7'"):
+        load_robot_config(tmp_path / "c.yaml")
+    (tmp_path / "d.yaml").write_text("extends: g1_29dof\nsafety:\n  max_tilt: 0.8\n")
+    with pytest.raises(ConfigError, match=r"d\.yaml: safety\.max_tilt: unknown key"):
+        load_robot_config(tmp_path / "d.yaml")

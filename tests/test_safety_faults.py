@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from bridges.faults import FaultyBridge, Push, StateDropout
-from gvhc_runtime.log_reader import read_log
-from gvhc_runtime.records import Mode
-from gvhc_runtime.wiring import RunOptions, build_run
-from safety.state_rules import tilt_angle
+from gvhc.bridges.faults import FaultyBridge, Push, StateDropout
+from gvhc.runtime.log_reader import read_log
+from gvhc.runtime.records import Mode
+from gvhc.deploy.wiring import RunOptions, build_run
+from gvhc.safety.state_rules import tilt_angle
 from tests.conftest import ROOT
 from tests.onnx_helpers import constant_policy
 
@@ -38,11 +38,57 @@ class Recorder:
         return [d.get("code") for _, k, d in self.events if k == "safety"]
 
 
+class _RunClock:
+    """The clock of a run that is not built yet (the policy is wrapped inside the build)."""
+
+    def __init__(self) -> None:
+        self.clock = None
+
+    def now(self) -> float:
+        return self.clock.now()
+
+
+class _ActWrapped:
+    """The real policy with its act replaced by wrap(real_act, clock); every other member is its own."""
+
+    def __init__(self, policy, wrap, clock) -> None:
+        self._policy = policy
+        self.act = wrap(policy.act, clock)
+
+    def __getattr__(self, name):
+        return getattr(self._policy, name)
+
+
+class _Sent:
+    """The bridge contract around the simulator, keeping what each write sent: (sim time, kp, kd)."""
+
+    def __init__(self, inner, sent: list) -> None:
+        self.inner, self.sent = inner, sent
+
+    @property
+    def clock(self):
+        return self.inner.clock
+
+    def read(self):
+        return self.inner.read()
+
+    def write(self, cmd) -> None:
+        self.sent.append((self.inner.sim_time, cmd.kp.copy(), cmd.kd.copy()))
+        self.inner.write(cmd)
+
+    def ground_truth(self):
+        return self.inner.ground_truth()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
 def _run_with_act(log, duration: float, wrap):
     """The walking policy, RUN from 2 s, its act replaced by wrap(real_act, clock); the log read back."""
-    run = build_run(RunOptions(policy=POLICY, command=(0.5, 0, 0), schedule="stand@0,run@2", log=log))
-    policy = run.policy_controller.policy
-    policy.act = wrap(policy.act, run.bridge.clock)
+    clock = _RunClock()
+    run = build_run(RunOptions(policy=POLICY, command=(0.5, 0, 0), schedule="stand@0,run@2", log=log),
+                    wrap_policy=lambda policy: _ActWrapped(policy, wrap, clock))
+    clock.clock = run.bridge.clock
     try:
         run.runtime.run(duration)
     finally:
@@ -78,9 +124,8 @@ def test_knee_driven_to_3_rad_is_clamped_inside_limits_and_effort(tmp_path):
     action = np.zeros(12)
     action[3] = (3.0 - 0.3) / 0.25  # left knee target +3 rad (limit 2.88)
     path, cfg = constant_policy(tmp_path, action)
-    run = build_run(RunOptions(policy=path, policy_config=cfg, schedule="stand@0,run@1"))
     rec = Recorder()
-    run.runtime.log = rec
+    run = build_run(RunOptions(policy=path, policy_config=cfg, schedule="stand@0,run@1"), log=rec)
     try:
         run.runtime.run(3.0)
     finally:
@@ -101,11 +146,10 @@ def test_knee_driven_to_3_rad_is_clamped_inside_limits_and_effort(tmp_path):
 
 
 def test_push_topples_robot_fall_detected_and_damped_within_20ms():
-    run = build_run(RunOptions(policy=POLICY, schedule="stand@0,run@1"))
-    faulty = FaultyBridge(run.bridge, pushes=[Push(at_s=2.0, force_w=(900.0, 0.0, 0.0), duration_s=0.2)])
-    run.runtime.bridge = faulty
     rec = Recorder()
-    run.runtime.log = rec
+    push = Push(at_s=2.0, force_w=(900.0, 0.0, 0.0), duration_s=0.2)
+    run = build_run(RunOptions(policy=POLICY, schedule="stand@0,run@1"), log=rec,
+                    wrap_bridge=lambda parts: FaultyBridge(parts.bridge, pushes=[push]))
     try:
         run.runtime.run(4.0)
     finally:
@@ -121,16 +165,13 @@ def test_push_topples_robot_fall_detected_and_damped_within_20ms():
 
 def test_state_stops_damping_within_watchdog_and_clean_exit(tmp_path):
     log = tmp_path / "lost.mcap"
-    run = build_run(RunOptions(policy=POLICY, schedule="stand@0,run@1", log=log))
-    run.runtime.bridge = FaultyBridge(run.bridge, dropouts=[StateDropout(start_s=2.0)])
-    sent = []
-    inner_write = run.bridge.write
+    wire = []
 
-    def write(cmd):
-        sent.append((run.bridge.sim_time, cmd.kp.copy(), cmd.kd.copy()))
-        inner_write(cmd)
+    def wrap(parts):
+        return FaultyBridge(_Sent(parts.bridge, wire), dropouts=[StateDropout(start_s=2.0)])
 
-    run.bridge.write = write
+    run = build_run(RunOptions(policy=POLICY, schedule="stand@0,run@1", log=log), wrap_bridge=wrap)
+    sent = wire
     try:
         run.runtime.run(5.0)
         summary = run.runtime.summary()

@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from gvhc_runtime.records import JointCommand, Mode, RobotState
-from gvhc_runtime.robot_config import load_robot_config
-from gvhc_runtime.wiring import RunOptions, build_run
-from safety.layer import SafetyLayer
-from safety.model_rules import BalanceRule, SelfCollisionRule
-from safety.pin_model import PinModel
-from safety.verdict import Level
+from gvhc.runtime.records import JointCommand, Mode, RobotState
+from gvhc.runtime.robot_config import load_robot_config
+from gvhc.deploy.wiring import RunOptions, build_run
+from gvhc.safety.layer import SafetyLayer
+from gvhc.safety.model_rules import BalanceRule, SelfCollisionRule
+from gvhc.safety.pin_model import PinModel
+from gvhc.safety.verdict import Level
 from tests.safety_helpers import filtered
 
 CFG = load_robot_config("g1_29dof")
@@ -74,15 +74,10 @@ def test_default_pose_and_walking_hold_pass(pm):
                       Mode.STAND) is None
 
 
-def test_stand_towards_a_colliding_pose_is_damped_in_the_run():
-    run = build_run(RunOptions(schedule="stand@0"))
-    stand = run.runtime.machine.controller(Mode.STAND)
-    stand.q_target[:] = _arm_through_torso()
-    stand._inp.target_position = stand.q_target.tolist()
-    pm = run.runtime.safety.model_rules[0].model
+def test_stand_towards_a_colliding_pose_is_damped_in_the_run(pm):
     deepest = []
 
-    class Log:
+    class Log:  # the depth of every stiff command sent, on a model of the same MJCF
         def append(self, state, cmd, mode, **kw):
             if cmd.kp.max() > 0:
                 deepest.append(pm.self_collision(cmd.q, -1.0).min_distance)
@@ -90,7 +85,10 @@ def test_stand_towards_a_colliding_pose_is_damped_in_the_run():
         def event(self, t, kind, data):
             pass
 
-    run.runtime.log = Log()
+    run = build_run(RunOptions(schedule="stand@0"), log=Log())
+    stand = run.runtime.machine.controller(Mode.STAND)
+    stand.q_target[:] = _arm_through_torso()
+    stand._inp.target_position = stand.q_target.tolist()
     try:
         run.runtime.run(3.0)
     finally:

@@ -9,11 +9,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from gvhc_runtime.records import JointCommand, Mode, RobotState
-from gvhc_runtime.robot_config import load_robot_config
-from safety.layer import SafetyLayer
-from safety.state_rules import Watchdog, tilt_angle
-from safety.verdict import Level
+from gvhc.runtime.records import JointCommand, Mode, RobotState
+from gvhc.runtime.robot_config import load_robot_config
+from gvhc.safety.layer import SafetyLayer
+from gvhc.safety.state_rules import Watchdog, tilt_angle
+from gvhc.safety.verdict import Level
 from tests.safety_helpers import filtered
 
 CFG = load_robot_config("g1_29dof")
@@ -117,7 +117,7 @@ def test_target_rate_limit_ramps_a_jump():
 
 
 def test_the_state_stream_frozen_backwards_mode_machine_and_crc_rate():
-    from safety.state_rules import StreamCheck
+    from gvhc.safety.state_rules import StreamCheck
 
     def st(tick, mm=5, bad=0):
         s = _state(CFG.q_default.copy(), np.zeros(N))

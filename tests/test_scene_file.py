@@ -9,11 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from bridges.mujoco_bridge import MujocoBridge
-from bridges.mujoco_model import SimOptions
-from bridges.scene_file import load_scene, scene_xml
-from gvhc_runtime.assets import mjcf_path
-from gvhc_runtime.errors import ConfigError
+from gvhc.bridges.mujoco_bridge import MujocoBridge
+from gvhc.bridges.mujoco_model import SimOptions
+from gvhc.bridges.scene_file import load_scene, scene_xml
+from gvhc.runtime.assets import mjcf_path
+from gvhc.runtime.errors import ConfigError
 from tests.conftest import ROOT
 
 YAW = np.pi / 2
@@ -51,7 +51,7 @@ def test_the_runtime_simulator_starts_the_g1_there_on_the_terrain(scene, g1_cfg)
 
 
 def test_gvhc_run_takes_a_scene(scene):
-    p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--scene", str(scene), "--lockstep",
+    p = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--scene", str(scene), "--lockstep",
                         "--duration", "1.5", "--schedule", "stand@0"], capture_output=True, text=True, cwd=ROOT,
                        timeout=120)
     assert p.returncode == 0, p.stderr

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gvhc_runtime.onnx_policy import OnnxPolicy
+from gvhc.runtime.onnx_policy import OnnxPolicy
 from tests.conftest import ROOT
 
 

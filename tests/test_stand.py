@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from gvhc_runtime.records import Mode
-from gvhc_runtime.wiring import RunOptions, build_run
-from safety.state_rules import tilt_angle
+from gvhc.runtime.records import Mode
+from gvhc.deploy.wiring import RunOptions, build_run
+from gvhc.safety.state_rules import tilt_angle
 
 
 class _Recorder:
@@ -29,9 +29,8 @@ class _Recorder:
 
 
 def test_stand_from_zero_pose_reaches_default_within_3s_jerk_limited():
-    run = build_run(RunOptions(duration_s=4.0, initial_pose="zero", schedule="stand@0"))
     rec = _Recorder()
-    run.runtime.log = rec
+    run = build_run(RunOptions(duration_s=4.0, initial_pose="zero", schedule="stand@0"), log=rec)
     robot = run.robot
     try:
         run.runtime.run(4.0)

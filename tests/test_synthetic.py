@@ -28,7 +28,7 @@ def _distance_to_scene(points_w: np.ndarray, props: list[dict]) -> np.ndarray:
 
 def test_synth_writes_consistent_ground_truth(tmp_path):
     out = tmp_path / "bench"
-    proc = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "synth", "--scene", "steps", "--out", str(out),
+    proc = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "synth", "--scene", "steps", "--out", str(out),
                            "--frames", "8", "--width", "160", "--height", "120", "--seed", "3"],
                           capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode == 0, proc.stderr

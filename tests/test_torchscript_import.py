@@ -6,8 +6,8 @@ import numpy as np
 import onnx
 import torch
 
-from gvhc_runtime.onnx_policy import OnnxPolicy, read_metadata
-from gvhc_runtime.policy_config import METADATA_KEY
+from gvhc.runtime.onnx_policy import OnnxPolicy, read_metadata
+from gvhc.runtime.policy_config import METADATA_KEY
 
 
 def test_onnx_matches_torchscript_over_300_steps(g1_onnx, torchscript_path):

@@ -12,20 +12,20 @@ import onnx
 import pytest
 import torch
 
-from bridges.scene_file import scene_xml, write_hfield
-from gvhc_runtime.assets import mjcf_path
-from gvhc_runtime.log_reader import read_log
-from gvhc_runtime.observations import ObsContext, ObservationBuilder
-from gvhc_runtime.onnx_policy import OnnxPolicy
-from gvhc_runtime.records import RobotState
-from gvhc_runtime.robot_config import load_robot_config
-from offline.train.config import PpoConfig, TrainConfig
-from offline.train.easy_reference import stepping_in_place
-from offline.train.env import TrackingEnv
-from offline.train.export import ExportError, export_policy
-from offline.train.gains import tracking_drive
-from offline.train.tracking import Frame, reference_on_robot, rewards, terminated
-from offline.train.train import TrainError, train
+from gvhc.bridges.scene_file import scene_xml, write_hfield
+from gvhc.runtime.assets import mjcf_path
+from gvhc.runtime.log_reader import read_log
+from gvhc.runtime.observations import ObsContext, ObservationBuilder
+from gvhc.runtime.onnx_policy import OnnxPolicy
+from gvhc.runtime.records import RobotState
+from gvhc.runtime.robot_config import load_robot_config
+from gvhc.offline.train.config import PpoConfig, TrainConfig
+from gvhc.offline.train.easy_reference import stepping_in_place
+from gvhc.offline.train.env import TrackingEnv
+from gvhc.offline.train.export import ExportError, export_policy
+from gvhc.offline.train.gains import tracking_drive
+from gvhc.offline.train.tracking import Frame, reference_on_robot, rewards, terminated
+from gvhc.offline.train.train import TrainError, train
 from tests.replay_helpers import gvhc
 
 TINY = TrainConfig(num_envs=8, threads=2, ppo=PpoConfig(num_steps_per_env=8, actor_hidden=(32, 32),
@@ -157,7 +157,7 @@ def test_export_refuses_what_is_not_a_tracking_checkpoint(tmp_path: Path) -> Non
 def test_export_mjlab_writes_what_its_converter_and_loader_read(run_dir: Path, tmp_path: Path) -> None:
     import mujoco
 
-    from offline.train.mjlab_export import export_mjlab
+    from gvhc.offline.train.mjlab_export import export_mjlab
 
     out = export_mjlab(run_dir, tmp_path / "mjlab", name="easy")
     ref = np.load(run_dir / "reference.npz")
@@ -173,9 +173,9 @@ def test_export_mjlab_writes_what_its_converter_and_loader_read(run_dir: Path, t
 
 
 def test_stand_goes_to_the_references_first_frame_inside_the_soft_limits() -> None:
-    from controllers.policy import stand_pose
-    from offline.train.motion import MotionData
-    from offline.train.policy_spec import policy_config_for
+    from gvhc.controllers.policy import stand_pose
+    from gvhc.offline.train.motion import MotionData
+    from gvhc.offline.train.policy_spec import policy_config_for
 
     robot = load_robot_config("g1_29dof")
     T = 3

@@ -13,11 +13,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridges import unitree_hg as hg
-from bridges.crc import crc32_words, crc32_words_table
-from bridges.remote import BUTTONS, RemoteEdges, RemoteState, decode_remote, encode_remote, is_zero
-from gvhc_runtime.errors import BridgeError, ConfigError
-from gvhc_runtime.records import JointCommand, RobotState
+from gvhc.bridges import unitree_hg as hg
+from gvhc.bridges.crc import crc32_words, crc32_words_table
+from gvhc.bridges.remote import BUTTONS, RemoteEdges, RemoteState, decode_remote, encode_remote, is_zero
+from gvhc.runtime.errors import BridgeError, ConfigError
+from gvhc.runtime.records import JointCommand, RobotState
 
 FAST = settings(max_examples=40, deadline=None)
 

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import zenoh
 
-from bridges.operator_inputs import KEY_MODE, KEY_VELOCITY
-from bridges.transport import ZenohEndpoints, zenoh_config
-from controllers.velocity_command import VelocityCommand
-from gvhc_runtime.log_reader import read_log
-from gvhc_runtime.records import Mode
-from gvhc_runtime.wiring import RunOptions, build_run
+from gvhc.bridges.operator_inputs import KEY_MODE, KEY_VELOCITY
+from gvhc.bridges.transport import ZenohEndpoints, zenoh_config
+from gvhc.controllers.velocity_command import VelocityCommand
+from gvhc.runtime.log_reader import read_log
+from gvhc.runtime.records import Mode
+from gvhc.deploy.wiring import RunOptions, build_run
 from tests.conftest import ROOT
 from tests.wire_helpers import POLICY, free_port
 
@@ -75,7 +75,7 @@ def test_a_nan_velocity_on_the_zenoh_key_is_refused_logged_and_the_robot_stays_u
 @pytest.mark.parametrize("value, msg", [("nan", "not a finite number"), ("inf", "not a finite number"),
                                         ("1e9", "outside the policy's range vx [-0.8, 0.8]")])
 def test_a_bad_command_flag_is_a_one_line_error(value, msg):
-    p = subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "run", "--lockstep", "--policy", str(POLICY),
+    p = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--lockstep", "--policy", str(POLICY),
                         "--command", f"vx={value}", "--duration", "1"], cwd=ROOT, capture_output=True, text=True,
                        timeout=60)
     assert p.returncode == 2 and msg in p.stderr and "Traceback" not in p.stderr, p.stderr
@@ -123,7 +123,7 @@ def test_with_credentials_only_an_authenticated_operator_reaches_the_keys(tmp_pa
 
 
 def test_the_zenoh_operator_listens_on_loopback_only_by_default():
-    from gvhc_runtime.wiring import OPERATOR_LISTEN
+    from gvhc.deploy.wiring import OPERATOR_LISTEN
 
     assert OPERATOR_LISTEN.startswith("tcp/127.0.0.1:")
     run = build_run(RunOptions(policy=POLICY, schedule="", operator="zenoh"))

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from offline.backends import read_frames
-from offline.video_source import PollPolicy, VeoOptions, VideoSourceError, api_key_from_env, generate_video
+from gvhc.offline.backends import read_frames
+from gvhc.offline.video_source import PollPolicy, VeoOptions, VideoSourceError, api_key_from_env, generate_video
 from tests.conftest import ROOT
 
 KEY = "test-key-0123456789-SECRET"
@@ -228,7 +228,7 @@ def test_bad_inputs_and_a_missing_key(image, tmp_path):
 
 
 def _cli(*args, env):
-    return subprocess.run([sys.executable, "-m", "gvhc_runtime.cli", "generate-video", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "gvhc.app.cli", "generate-video", *args], capture_output=True,
                           text=True, cwd=ROOT, timeout=120, env=env)
 
 

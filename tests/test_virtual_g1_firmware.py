@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridges.sim_messages import TOPIC_GROUND_TRUTH, GroundTruth_, ground_truth_from_cdr
-from bridges.transport import DdsTransport
-from bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowState_, LowStateCodec, lowcmd_crc, \
+from gvhc.bridges.sim_messages import TOPIC_GROUND_TRUTH, GroundTruth_, ground_truth_from_cdr
+from gvhc.bridges.transport import DdsTransport
+from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowState_, LowStateCodec, lowcmd_crc, \
     make_lowcmd  # fmt: skip
-from gvhc_runtime.records import JointCommand
-from gvhc_runtime.robot_config import RobotConfig, load_robot_config
+from gvhc.runtime.records import JointCommand
+from gvhc.runtime.robot_config import RobotConfig, load_robot_config
 from tests.wire_helpers import domain_for, gvhc, read_status, start_server, stop
 
 MM = 5  # the G1 29-DoF's mode_machine (robot config)

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from gvhc_runtime.wiring import RunOptions, build_run
+from gvhc.deploy.wiring import RunOptions, build_run
 from tests.conftest import POLICY_YAML, ROOT
 
 
@@ -16,7 +16,7 @@ def test_foreign_policy_walks_20s_through_gvhc_run(g1_onnx, tmp_path):
     summary = tmp_path / "s.json"
     # STAND first (2 s), then 20 s of RUN at vx = 0.5; upper body held at 0 by the policy config.
     proc = subprocess.run(
-        [sys.executable, "-m", "gvhc_runtime.cli", "run", "--robot", "g1_29dof", "--bridge", "mujoco",
+        [sys.executable, "-m", "gvhc.app.cli", "run", "--robot", "g1_29dof", "--bridge", "mujoco",
          "--policy", str(g1_onnx), "--command", "vx=0.5", "--duration", "22", "--lockstep",
          "--schedule", "stand@0,run@2", "--summary-json", str(summary)],
         capture_output=True, text=True, cwd=ROOT, timeout=300,
@@ -35,8 +35,8 @@ def test_foreign_policy_walks_20s_through_gvhc_run(g1_onnx, tmp_path):
 
 
 def test_policy_config_yaml_equals_embedded_metadata(g1_onnx):
-    from gvhc_runtime.onnx_policy import OnnxPolicy
-    from gvhc_runtime.policy_config import load_policy_config
+    from gvhc.runtime.onnx_policy import OnnxPolicy
+    from gvhc.runtime.policy_config import load_policy_config
 
     assert OnnxPolicy(g1_onnx).cfg.model_dump() == load_policy_config(POLICY_YAML).model_dump()
 

@@ -21,11 +21,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridges import unitree_hg as hg
-from bridges.crc import crc32_words_table
-from bridges.sim_messages import GroundTruth_, ground_truth_from_cdr, ground_truth_to_cdr
-from gvhc_runtime.errors import BridgeError, ConfigError
-from gvhc_runtime.records import BasePose, JointCommand, RobotState
+from gvhc.bridges import unitree_hg as hg
+from gvhc.bridges.crc import crc32_words_table
+from gvhc.bridges.sim_messages import GroundTruth_, ground_truth_from_cdr, ground_truth_to_cdr
+from gvhc.runtime.errors import BridgeError, ConfigError
+from gvhc.runtime.records import BasePose, JointCommand, RobotState
 
 FAST = settings(max_examples=40, deadline=None)
 N35 = 35
@@ -397,7 +397,7 @@ def _until(fn, timeout_s: float = 10.0):
 def test_dds_bytes_path_is_the_object_path_on_the_wire(monkeypatch: pytest.MonkeyPatch) -> None:
     """Bytes written raw arrive as the same LowCmd_ object; objects written arrive as the same bytes."""
     monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK_XML)
-    from bridges.transport import DdsTransport
+    from gvhc.bridges.transport import DdsTransport
 
     dom = _domain(0)
     a, b = DdsTransport(dom), DdsTransport(dom)  # two participants in one process
@@ -423,8 +423,8 @@ def test_dds_invalid_samples_are_skipped_and_counted(monkeypatch: pytest.MonkeyP
     """The writer of a second participant goes away: Cyclone hands the readers a sample without data.
     The readers (bytes, objects, and the G1 bridge on them) skip it, count it, and raise nothing."""
     monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK_XML)
-    from bridges.g1_bridge import G1Bridge
-    from bridges.transport import DdsTransport
+    from gvhc.bridges.g1_bridge import G1Bridge
+    from gvhc.bridges.transport import DdsTransport
 
     dom = _domain(1)
     robot_side, runtime_side = DdsTransport(dom), DdsTransport(dom)
@@ -467,8 +467,8 @@ def test_dds_invalid_samples_are_skipped_and_counted(monkeypatch: pytest.MonkeyP
 
 def test_g1_bridge_drops_bad_crc_and_garbage(monkeypatch: pytest.MonkeyPatch, g1_cfg) -> None:
     monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK_XML)
-    from bridges.g1_bridge import G1Bridge
-    from bridges.transport import DdsTransport
+    from gvhc.bridges.g1_bridge import G1Bridge
+    from gvhc.bridges.transport import DdsTransport
 
     dom = _domain(2)
     robot_side, runtime_side = DdsTransport(dom), DdsTransport(dom)
@@ -491,7 +491,7 @@ def test_g1_bridge_drops_bad_crc_and_garbage(monkeypatch: pytest.MonkeyPatch, g1
 
 
 def test_zenoh_bytes_path() -> None:
-    from bridges.transport import ZenohEndpoints, ZenohTransport
+    from gvhc.bridges.transport import ZenohEndpoints, ZenohTransport
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -525,8 +525,8 @@ def test_virtual_g1_survives_a_commanding_writer_going_away(monkeypatch: pytest.
     import threading
 
     monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK_XML)
-    from bridges.transport import DdsTransport
-    from bridges.virtual_g1 import VirtualG1
+    from gvhc.bridges.transport import DdsTransport
+    from gvhc.bridges.virtual_g1 import VirtualG1
 
     dom = _domain(3)
     server_side, runtime_side = DdsTransport(dom), DdsTransport(dom)

@@ -19,8 +19,8 @@ import warnings
 import numpy as np
 import pytest
 
-from gvhc_runtime.log_reader import read_log
-from gvhc_runtime.records import JointCommand
+from gvhc.runtime.log_reader import read_log
+from gvhc.runtime.records import JointCommand
 from tests.wire_helpers import POLICY, domain_for, ended_safe_on_a_measured_stall, free_port, gvhc, read_status, \
     start_server, stop, transport_args  # fmt: skip
 
@@ -108,8 +108,8 @@ def test_virtual_g1_killed_runtime_damps_and_exits_with_the_reason(tmp_path):
 
 
 def test_bad_crc_commands_are_dropped_and_a_second_publisher_is_detected(tmp_path):
-    from bridges.transport import DdsTransport
-    from bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_, make_lowcmd
+    from gvhc.bridges.transport import DdsTransport
+    from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_, make_lowcmd
 
     dom = domain_for("crc")
     status = tmp_path / "vg.json"
@@ -143,10 +143,10 @@ def test_remote_start_a_select_walks_the_mode_machine(tmp_path):
     """Over Zenoh, with the remote's bytes sent on the virtual G1's remote key once the runtime is armed."""
     import zenoh
 
-    from bridges.remote import RemoteState, encode_remote
-    from bridges.sim_messages import KEY_REMOTE
-    from bridges.transport import ZenohEndpoints, zenoh_config
-    from bridges.virtual_g1 import REMOTE_HEAD
+    from gvhc.bridges.remote import RemoteState, encode_remote
+    from gvhc.bridges.sim_messages import KEY_REMOTE
+    from gvhc.bridges.transport import ZenohEndpoints, zenoh_config
+    from gvhc.bridges.virtual_g1 import REMOTE_HEAD
 
     port = free_port()
     status = tmp_path / "vg.json"
@@ -207,8 +207,8 @@ def test_preflight_refuses_wrong_mode_machine_and_stale_state(tmp_path):
 
 @pytest.mark.parametrize("flag", ["--observe", "--shadow"])
 def test_observe_and_shadow_publish_nothing(flag, tmp_path):
-    from bridges.transport import DdsTransport
-    from bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_
+    from gvhc.bridges.transport import DdsTransport
+    from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_
 
     dom = domain_for(f"quiet{flag}")
     status = tmp_path / "vg.json"
@@ -240,8 +240,8 @@ def test_observe_and_shadow_publish_nothing(flag, tmp_path):
 
 @pytest.mark.parametrize("policy", ["damp", "alert"])
 def test_a_second_publisher_appearing_while_armed_damps_at_once_and_is_named(policy, tmp_path):
-    from bridges.transport import DdsTransport
-    from bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_, make_lowcmd
+    from gvhc.bridges.transport import DdsTransport
+    from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_, make_lowcmd
 
     dom = domain_for(f"late-publisher-{policy}")
     status = tmp_path / "vg.json"

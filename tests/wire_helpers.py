@@ -28,7 +28,7 @@ def domain_for(name: str) -> int:
 def gvhc(*args: str, **kw) -> subprocess.Popen:
     env = dict(os.environ)
     env.pop("CYCLONEDDS_URI", None)
-    return subprocess.Popen([sys.executable, "-m", "gvhc_runtime.cli", *args], cwd=ROOT, env=env,
+    return subprocess.Popen([sys.executable, "-m", "gvhc.app.cli", *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 

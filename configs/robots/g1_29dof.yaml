@@ -67,6 +67,7 @@ safety:
   max_target_step_rad: 0.5
   max_tilt_rad: 1.0
   min_base_height_m: 0.35
+  fall_height_m: 0.4
   max_base_rate_rad_s: 8.0
   quat_norm_tol: 0.05
   max_motor_temp_c: 90.0

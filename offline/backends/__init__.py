@@ -2,10 +2,10 @@
 GeometryCrafter) behind one small interface each (base.py); `prepare_inputs` writes their output in the
 ``files`` formats. Learned back-ends import their packages lazily: importing this package is cheap."""
 
-from offline.backends.base import (BackendError, BackendUnavailable, MaskBackend, PointMapBackend, PointMaps,
+from gvhc.offline.backends.base import (BackendError, BackendUnavailable, MaskBackend, PointMapBackend, PointMaps,
                                    check_masks, check_point_maps)
-from offline.backends.prepare import prepare_inputs, read_frames
-from offline.backends.registry import (MASK_BACKENDS, POINT_BACKENDS, BackendOptions, make_mask_backend,
+from gvhc.offline.backends.prepare import prepare_inputs, read_frames
+from gvhc.offline.backends.registry import (MASK_BACKENDS, POINT_BACKENDS, BackendOptions, make_mask_backend,
                                        make_point_backend, parse_floats, parse_weights)
 
 __all__ = ["BackendError", "BackendUnavailable", "MaskBackend", "PointMapBackend", "PointMaps", "check_masks",

@@ -18,7 +18,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
+from gvhc.runtime.errors import GvhcError
 
 
 class BackendError(GvhcError, ValueError):

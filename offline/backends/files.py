@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from offline.backends.base import BackendError, PointMaps, check_frames, check_masks, check_point_maps
+from gvhc.offline.backends.base import BackendError, PointMaps, check_frames, check_masks, check_point_maps
 
 
 def load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:

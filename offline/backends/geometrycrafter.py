@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from offline.backends.base import BackendError, BackendUnavailable, PointMaps, check_frames
-from offline.backends.hub import hub_offline, local_weights, require
+from gvhc.offline.backends.base import BackendError, BackendUnavailable, PointMaps, check_frames
+from gvhc.offline.backends.hub import hub_offline, local_weights, require
 
 GC_REPO = "TencentARC/GeometryCrafter"
 SVD_REPO = "stabilityai/stable-video-diffusion-img2vid-xt"

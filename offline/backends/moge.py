@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from offline.backends.base import BackendUnavailable, PointMaps, check_frames
-from offline.backends.hub import local_weights, require, torch_device
+from gvhc.offline.backends.base import BackendUnavailable, PointMaps, check_frames
+from gvhc.offline.backends.hub import local_weights, require, torch_device
 
 MOGE2_REPO = "Ruicheng/moge-2-vitl-normal"
 _INSTALL = "pip install the `moge` package from MoGe's official repository (with its utils3d dependency)"

@@ -11,10 +11,10 @@ from typing import Callable
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
-from offline.backends.base import BackendError, check_masks, check_point_maps
-from offline.backends.files import write_masks, write_point_maps
-from offline.backends.registry import BackendOptions, make_mask_backend, make_point_backend
+from gvhc.runtime.errors import GvhcError
+from gvhc.offline.backends.base import BackendError, check_masks, check_point_maps
+from gvhc.offline.backends.files import write_masks, write_point_maps
+from gvhc.offline.backends.registry import BackendOptions, make_mask_backend, make_point_backend
 
 
 class VideoReadError(GvhcError, ValueError):

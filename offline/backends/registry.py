@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gvhc_runtime.errors import ConfigError
-from offline.backends.base import MaskBackend, PointMapBackend
+from gvhc.runtime.errors import ConfigError
+from gvhc.offline.backends.base import MaskBackend, PointMapBackend
 
 MASK_BACKENDS = ("files", "sam3", "sam2")
 POINT_BACKENDS = ("files", "moge2", "geometrycrafter")
@@ -28,15 +28,15 @@ def make_mask_backend(name: str, files_dir: Path | None, opts: BackendOptions = 
     if name == "files":
         if files_dir is None:
             raise ConfigError("--masks files needs a folder holding masks.npz (--files-dir DIR)")
-        from offline.backends.files import FilesMasks
+        from gvhc.offline.backends.files import FilesMasks
 
         return FilesMasks(files_dir)
     if name == "sam3":
-        from offline.backends.sam import Sam3Masks
+        from gvhc.offline.backends.sam import Sam3Masks
 
         return Sam3Masks(opts.weights.get("sam3"), opts.device)
     if name == "sam2":
-        from offline.backends.sam import Sam2Masks
+        from gvhc.offline.backends.sam import Sam2Masks
 
         return Sam2Masks(opts.weights.get("sam2"), opts.box_xyxy, opts.point_xy, opts.device)
     raise ConfigError(f"--masks {name!r}: expected one of {', '.join(MASK_BACKENDS)}")
@@ -46,15 +46,15 @@ def make_point_backend(name: str, files_dir: Path | None, opts: BackendOptions =
     if name == "files":
         if files_dir is None:
             raise ConfigError("--points files needs a folder holding geometry.npz and intrinsics.npz (--files-dir DIR)")
-        from offline.backends.files import FilesPoints
+        from gvhc.offline.backends.files import FilesPoints
 
         return FilesPoints(files_dir)
     if name == "moge2":
-        from offline.backends.moge import MoGe2Points
+        from gvhc.offline.backends.moge import MoGe2Points
 
         return MoGe2Points(opts.weights.get("moge2"), opts.device, opts.moge_fov_x_deg)
     if name == "geometrycrafter":
-        from offline.backends.geometrycrafter import GeometryCrafterPoints
+        from gvhc.offline.backends.geometrycrafter import GeometryCrafterPoints
 
         return GeometryCrafterPoints(opts.weights.get("geometrycrafter"), opts.device)
     raise ConfigError(f"--points {name!r}: expected one of {', '.join(POINT_BACKENDS)}")

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from offline.backends.base import BackendError, BackendUnavailable, check_frames
-from offline.backends.hub import hub_offline, local_weights, require, torch_device
+from gvhc.offline.backends.base import BackendError, BackendUnavailable, check_frames
+from gvhc.offline.backends.hub import hub_offline, local_weights, require, torch_device
 
 SAM3_REPO = "facebook/sam3"
 SAM2_REPO = "facebook/sam2.1-hiera-large"

@@ -29,13 +29,13 @@ from typing import Callable
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
-from gvhc_runtime.robot_config import load_robot_config
-from offline.pose.fit import FitConfig, FrameFit, FrameFitter, thin
-from offline.pose.interp import bridge, bridge_quat
-from offline.pose.model import PoseModel
-from offline.pose.visibility import Camera
-from offline.run_dir import RunDir
+from gvhc.runtime.errors import GvhcError
+from gvhc.runtime.robot_config import load_robot_config
+from gvhc.offline.pose.fit import FitConfig, FrameFit, FrameFitter, thin
+from gvhc.offline.pose.interp import bridge, bridge_quat
+from gvhc.offline.pose.model import PoseModel
+from gvhc.offline.pose.visibility import Camera
+from gvhc.offline.run_dir import RunDir
 
 
 class MotionError(GvhcError, ValueError):
@@ -218,7 +218,7 @@ def recover(fitter: FrameFitter, model: PoseModel, pts: np.ndarray, cam: Camera,
             cfg: EstimateConfig) -> FrameFit:
     """Re-acquire a lost track: the last pose, its root moved so that its visible surface's median lands on
     the points' median, fitted coarse to fine (the caller keeps whichever fit costs less)."""
-    from offline.pose.visibility import visible
+    from gvhc.offline.pose.visibility import visible
 
     R, t = model.placements(last)
     s, n = model.surface_world(R, t)
@@ -263,7 +263,7 @@ def smooth(pos: np.ndarray, quat: np.ndarray, joints: np.ndarray, std_frames: fl
     renormalised) and joints: the per-frame fits jitter by a fraction of a degree."""
     from scipy.ndimage import gaussian_filter1d
 
-    from offline.pose.interp import continuous_quat
+    from gvhc.offline.pose.interp import continuous_quat
 
     f = lambda x: gaussian_filter1d(x, std_frames, axis=0, mode="nearest")  # noqa: E731
     q = f(continuous_quat(quat))
@@ -276,8 +276,8 @@ def write_scene(run_dir: Path, kappa: float, model: PoseModel, q0: np.ndarray) -
     motion's first pose (its ground point under the pelvis and its heading); q0 (nq,) in that world."""
     import trimesh
 
-    from bridges.scene_file import mesh_heightfield, scene_xml, write_hfield
-    from gvhc_runtime.assets import mjcf_path
+    from gvhc.bridges.scene_file import mesh_heightfield, scene_xml, write_hfield
+    from gvhc.runtime.assets import mjcf_path
 
     src = run_dir / "scene.stl"
     if not src.is_file():

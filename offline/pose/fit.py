@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from offline.pose.model import PoseModel
-from offline.pose.visibility import Camera, visible
+from gvhc.offline.pose.model import PoseModel
+from gvhc.offline.pose.visibility import Camera, visible
 
 
 @dataclass(frozen=True)

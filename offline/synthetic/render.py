@@ -37,26 +37,35 @@ class SynthOptions:
 
 def record_walk(frames: int, fps: float, vx: float) -> np.ndarray:
     """(frames, 36) qpos of the G1 walking under the shipped policy, sampled at fps after a 1.5 s stand."""
-    from gvhc_runtime.wiring import RunOptions, build_run
+    from gvhc.deploy.wiring import RunOptions, build_run
 
-    run = build_run(RunOptions(policy=POLICY, command=(vx, 0.0, 0.0), schedule="stand@0,run@0.5"))
-    dt = run.runtime.tick_dt
+    opts = RunOptions(policy=POLICY, command=(vx, 0.0, 0.0), schedule="stand@0,run@0.5")
+    dt = opts.tick_dt
     t0 = 1.5
     # frame i shows the tick nearest to t0 + i / fps (at most 1 ms off; the stored pose is the rendered one)
     wanted = {int(round((t0 + i / fps) / dt)): i for i in range(frames)}
-    qpos = np.zeros((frames, run.bridge.model.nq))
-    bridge = run.bridge
 
     class Sampler:
+        def __init__(self, sim) -> None:
+            self.sim = sim
+            self.qpos = np.zeros((frames, sim.model.nq))
+
         def append(self, state, cmd, mode, **kw):
             i = wanted.get(int(round(state.t / dt)))
             if i is not None:
-                qpos[i] = bridge.data.qpos
+                self.qpos[i] = self.sim.data.qpos
 
         def event(self, *a):
             pass
 
-    run.runtime.log = Sampler()
+    samples: list[Sampler] = []
+
+    def sampler(parts):
+        samples.append(Sampler(parts.bridge))
+        return samples[0]
+
+    run = build_run(opts, log=sampler)
+    qpos = samples[0].qpos
     try:
         run.runtime.run(t0 + frames / fps + 0.1)
     finally:
@@ -103,9 +112,9 @@ def synthesize(opts: SynthOptions, out: Path, progress=print) -> Path:
     import imageio.v2 as imageio
     import mujoco
 
-    from gvhc_runtime.robot_config import load_robot_config
-    from offline.synthetic.camera import CV_FROM_MJ, camera_path
-    from offline.synthetic.scene import build_scene, scene_props
+    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.offline.synthetic.camera import CV_FROM_MJ, camera_path
+    from gvhc.offline.synthetic.scene import build_scene, scene_props
 
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_robot_config("g1_29dof")

@@ -9,8 +9,8 @@ from pathlib import Path
 def cmd_train(a: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from offline.train.config import TrainConfig
-    from offline.train.train import train
+    from gvhc.offline.train.config import TrainConfig
+    from gvhc.offline.train.train import train
 
     cfg = TrainConfig.load(a.config) if a.config else TrainConfig()
     over = {k: v for k, v in (("num_envs", a.num_envs), ("threads", a.threads), ("seed", a.seed)) if v is not None}
@@ -23,7 +23,7 @@ def cmd_train(a: argparse.Namespace) -> int:
 
 
 def cmd_export(a: argparse.Namespace) -> int:
-    from offline.train.export import export_policy
+    from gvhc.offline.train.export import export_policy
 
     out = export_policy(a.checkpoint, a.out)
     print(f"wrote {out} ({out.stat().st_size} bytes): gvhc run --policy {out}")
@@ -31,7 +31,7 @@ def cmd_export(a: argparse.Namespace) -> int:
 
 
 def cmd_reference_from_run(a: argparse.Namespace) -> int:
-    from offline.train.easy_reference import reference_from_log, stepping_in_place
+    from gvhc.offline.train.easy_reference import reference_from_log, stepping_in_place
 
     if a.log:
         a.out.mkdir(parents=True, exist_ok=True)
@@ -45,7 +45,7 @@ def cmd_reference_from_run(a: argparse.Namespace) -> int:
 
 
 def cmd_export_mjlab(a: argparse.Namespace) -> int:
-    from offline.train.mjlab_export import export_mjlab
+    from gvhc.offline.train.mjlab_export import export_mjlab
 
     out = export_mjlab(a.run_dir, a.out, a.name)
     print(f"wrote {out}/ (motion.csv, motion.npz, README.md with the mjlab commands)")

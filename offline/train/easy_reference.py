@@ -12,13 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
-from gvhc_runtime.log_reader import read_log
-from gvhc_runtime.robot_config import load_robot_config
-from offline.contacts import ContactConfig, detect_contacts, foot_clearance, foot_speed, sole_points
-from offline.reference import REFERENCE_FPS, Reference, angular_velocity, body_trajectories, mujoco_body_names, resample
-from offline.terrain import HeightMap
-from safety.pin_model import PinModel
+from gvhc.runtime.errors import GvhcError
+from gvhc.runtime.log_reader import read_log
+from gvhc.runtime.robot_config import load_robot_config
+from gvhc.offline.contacts import ContactConfig, detect_contacts, foot_clearance, foot_speed, sole_points
+from gvhc.offline.reference import REFERENCE_FPS, Reference, angular_velocity, body_trajectories, mujoco_body_names, resample
+from gvhc.offline.terrain import HeightMap
+from gvhc.safety.pin_model import PinModel
 
 ROOT = Path(__file__).resolve().parents[2]
 WALKING_POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
@@ -78,7 +78,7 @@ def stepping_in_place(out_dir: Path, stand_s: float = 1.0, step_s: float = 3.0, 
     source_cfg = out_dir / "source_policy.yaml"
     source_cfg.write_text(yaml.safe_dump(pcfg, sort_keys=False))
     engage = 2.0  # STAND settles for 2 s before the walking policy engages
-    cmd = [sys.executable, "-m", "gvhc_runtime.cli", "run", "--lockstep", "--policy", str(WALKING_POLICY),
+    cmd = [sys.executable, "-m", "gvhc.app.cli", "run", "--lockstep", "--policy", str(WALKING_POLICY),
            "--policy-config", str(source_cfg), "--command", f"vx={vx}", "--schedule", f"stand@0,run@{engage}",
            "--duration", str(engage + step_s + 0.1), "--log", str(log), "--no-status"]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)

@@ -15,15 +15,15 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from gvhc_runtime.observations import anchor_ori_b, quat_to_matrix, yaw_rotate
-from gvhc_runtime.policy_config import PolicyConfig
-from gvhc_runtime.robot_config import load_robot_config
-from offline.train.config import TrainConfig
-from offline.train.gains import tracking_drive
-from offline.train.motion import MotionData, load_motion
-from offline.train.policy_spec import policy_config_for
-from offline.train.sim_pool import SimPool
-from offline.train.tracking import Frame, privileged, quat_conj, quat_mul, rewards, terminated
+from gvhc.runtime.observations import anchor_ori_b, quat_to_matrix, yaw_rotate
+from gvhc.runtime.policy_config import PolicyConfig
+from gvhc.runtime.robot_config import load_robot_config
+from gvhc.offline.train.config import TrainConfig
+from gvhc.offline.train.gains import tracking_drive
+from gvhc.offline.train.motion import MotionData, load_motion
+from gvhc.offline.train.policy_spec import policy_config_for
+from gvhc.offline.train.sim_pool import SimPool
+from gvhc.offline.train.tracking import Frame, privileged, quat_conj, quat_mul, rewards, terminated
 
 
 def angular_velocity_fd(q_prev: np.ndarray, q_now: np.ndarray, dt: float) -> np.ndarray:

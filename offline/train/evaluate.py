@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
-from gvhc_runtime.log_reader import read_log
-from gvhc_runtime.observations import quat_yaw
-from gvhc_runtime.onnx_policy import OnnxPolicy
+from gvhc.runtime.errors import GvhcError
+from gvhc.runtime.log_reader import read_log
+from gvhc.runtime.observations import quat_yaw
+from gvhc.runtime.onnx_policy import OnnxPolicy
 
 ROOT = Path(__file__).resolve().parents[2]
 UPRIGHT_MIN_HEIGHT_M = 0.5  # pelvis; the G1 stands at about 0.78 m
@@ -34,7 +34,7 @@ def evaluate_policy(policy: Path, out_dir: Path, stand_s: float = 2.0, pd_model:
     T = table.n_frames
     dt = pol.cfg.policy_dt
     log = out_dir / "eval_run.mcap"
-    cmd = [sys.executable, "-m", "gvhc_runtime.cli", "run", "--policy", str(policy), "--lockstep", "--duration",
+    cmd = [sys.executable, "-m", "gvhc.app.cli", "run", "--policy", str(policy), "--lockstep", "--duration",
            f"{stand_s + T * dt + 0.2:.3f}", "--schedule", f"stand@0,run@{stand_s}", "--pd-model", pd_model,
            "--log", str(log), "--no-status"]
     if scene is not None:

@@ -20,8 +20,8 @@ import torch
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
 
-from gvhc_runtime.errors import GvhcError
-from gvhc_runtime.policy_config import PolicyConfig
+from gvhc.runtime.errors import GvhcError
+from gvhc.runtime.policy_config import PolicyConfig
 
 REFERENCE_OUTPUTS = ("joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w")
 # our observation terms under mjlab's names (mjlab's "command" is the reference's joint_pos and joint_vel)

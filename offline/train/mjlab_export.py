@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
-from offline.reference import Reference
+from gvhc.runtime.errors import GvhcError
+from gvhc.offline.reference import Reference
 
 README = """# Training this reference on mjlab (GPU)
 
@@ -61,7 +61,7 @@ def export_mjlab(run_dir: Path, out: Path, name: str | None = None) -> Path:
     terrain_note = "This run has no reconstructed terrain (flat ground)."
     scene = run_dir / "scene_motion.xml"
     if scene.is_file():
-        from bridges.scene_file import load_scene
+        from gvhc.bridges.scene_file import load_scene
 
         sf = load_scene(scene)
         for el in ("scene_motion.hfield", "scene_motion.stl"):
@@ -70,7 +70,7 @@ def export_mjlab(run_dir: Path, out: Path, name: str | None = None) -> Path:
         (out / "terrain.xml").write_text(sf.terrain_xml.replace(str(run_dir.resolve()) + "/", ""))
         terrain_note = ("terrain.xml is the reconstructed terrain (its height field collides), in the "
                         "reference's world; add it to the task's scene to train on it.")
-    from offline.train.motion import file_sha256
+    from gvhc.offline.train.motion import file_sha256
 
     (out / "README.md").write_text(README.format(
         frames=len(ref.joint_pos), fps=ref.fps, seconds=(len(ref.joint_pos) - 1) / ref.fps, sha=file_sha256(src),

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
-from offline.reference import Reference
+from gvhc.runtime.errors import GvhcError
+from gvhc.offline.reference import Reference
 
 
 class MotionError(GvhcError, ValueError):

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from gvhc_runtime.policy_config import ActionConfig, MotionConfig, ObsTerm, PolicyConfig
-from gvhc_runtime.robot_config import RobotConfig
-from offline.train.config import TrainConfig
-from offline.train.motion import MotionData
+from gvhc.runtime.policy_config import ActionConfig, MotionConfig, ObsTerm, PolicyConfig
+from gvhc.runtime.robot_config import RobotConfig
+from gvhc.offline.train.config import TrainConfig
+from gvhc.offline.train.motion import MotionData
 
 # BeyondMimic's actor without state estimation: reference joints, anchor orientation, IMU rate, joints,
 # last action. Nothing needs the robot's world position, which the real G1 does not measure.

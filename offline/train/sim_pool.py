@@ -14,8 +14,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from bridges.mujoco_model import SimOptions, build_model
-from gvhc_runtime.robot_config import RobotConfig
+from gvhc.bridges.mujoco_model import SimOptions, build_model
+from gvhc.runtime.robot_config import RobotConfig
 
 
 class SimPool:

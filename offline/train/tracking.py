@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gvhc_runtime.observations import projected_gravity, quat_to_matrix, quat_yaw, yaw_rotate
-from offline.train.config import RewardConfig, TerminationConfig
+from gvhc.runtime.observations import projected_gravity, quat_to_matrix, quat_yaw, yaw_rotate
+from gvhc.offline.train.config import RewardConfig, TerminationConfig
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

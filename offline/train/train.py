@@ -16,9 +16,9 @@ import numpy as np
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
-from gvhc_runtime.errors import GvhcError
-from offline.train.config import TrainConfig
-from offline.train.env import TrackingEnv
+from gvhc.runtime.errors import GvhcError
+from gvhc.offline.train.config import TrainConfig
+from gvhc.offline.train.env import TrackingEnv
 
 
 class TrainError(GvhcError, ValueError):

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from gvhc_runtime.errors import GvhcError
+from gvhc.runtime.errors import GvhcError
 
 _T0 = time.time()  # for the start-up figure: first tick minus this (the interpreter start precedes it)
 
@@ -30,8 +30,8 @@ def cmd_run(a: argparse.Namespace) -> int:
         if not (math.isfinite(v) and v > 0):
             raise GvhcError(f"{flag} {v}: expected a finite number > 0")
 
-    from controllers.velocity_command import parse_command
-    from gvhc_runtime.wiring import RunOptions, WireOptions, build_run
+    from gvhc.controllers.velocity_command import parse_command
+    from gvhc.deploy.wiring import RunOptions, WireOptions, build_run
 
     wire = WireOptions(domain=a.domain, interface=a.interface, zenoh_mode=a.zenoh_mode, listen=tuple(a.listen or ()),
                        connect=tuple(a.connect or ()), arm=a.arm, observe=a.observe, shadow=a.shadow,
@@ -43,7 +43,7 @@ def cmd_run(a: argparse.Namespace) -> int:
     if a.pd_model is None:  # the simulator's motor model: what the policy says it trained with, else explicit
         a.pd_model = "explicit"
         if a.policy is not None and a.bridge == "mujoco" and a.policy.is_file():
-            from gvhc_runtime.onnx_policy import read_metadata
+            from gvhc.runtime.onnx_policy import read_metadata
 
             trained = read_metadata(a.policy).get("pd_model")
             if trained in ("explicit", "implicit"):
@@ -67,13 +67,13 @@ def cmd_run(a: argparse.Namespace) -> int:
     run = build_run(opts)
     summary: dict = {}
     if rt_report is not None:
-        from gvhc_runtime.realtime import enter_tick
+        from gvhc.runtime.realtime import enter_tick
 
         opts.realtime = enter_tick(rt_opts, rt_report).to_dict()
     try:
         run.runtime.run(opts.duration_s)
-    except KeyboardInterrupt:  # the loop already sent damping for several ticks on its way out
-        run.runtime.exit_reason = "operator interrupt (Ctrl-C)"
+    except KeyboardInterrupt:  # the loop sent damping on its way out and recorded why it ended
+        pass
     finally:
         st = run.runtime.stats
         startup = (st.first_tick_wall - _process_start()) if st.first_tick_wall else None
@@ -100,7 +100,7 @@ def cmd_run(a: argparse.Namespace) -> int:
 
 
 def _realtime_options(a: argparse.Namespace, *, default_require: bool):
-    from gvhc_runtime.realtime import RealtimeOptions
+    from gvhc.runtime.realtime import RealtimeOptions
 
     require = default_require if a.require_realtime is None else a.require_realtime
     opts = RealtimeOptions(enabled=not a.no_realtime, priority=a.rt_priority, cpu=a.cpu,
@@ -112,7 +112,7 @@ def _realtime_options(a: argparse.Namespace, *, default_require: bool):
 def _prepare_realtime(opts, role: str):
     """Real-time scheduling before the run is built (enter_tick raises the threads the build starts); one line on
     stderr for each refusal, with the fix."""
-    from gvhc_runtime.realtime import prepare, problem_line
+    from gvhc.runtime.realtime import prepare, problem_line
 
     rep = prepare(opts, role)
     line = problem_line(rep)
@@ -122,7 +122,7 @@ def _prepare_realtime(opts, role: str):
 
 
 def _realtime_args(p: argparse.ArgumentParser, what: str) -> None:
-    from gvhc_runtime.realtime import DEFAULT_PRIORITY
+    from gvhc.runtime.realtime import DEFAULT_PRIORITY
 
     g = p.add_argument_group("real-time scheduling (wall-clock runs)")
     g.add_argument("--rt-priority", type=int, default=DEFAULT_PRIORITY,
@@ -151,10 +151,10 @@ def _wire_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_sim_server(a: argparse.Namespace) -> int:
-    from bridges.transport import open_transport
-    from bridges.mujoco_model import SimOptions
-    from bridges.virtual_g1 import ScriptedRemote, parse_gantry, parse_remote_script, serve
-    from gvhc_runtime.robot_config import load_robot_config
+    from gvhc.bridges.transport import open_transport
+    from gvhc.bridges.mujoco_model import SimOptions
+    from gvhc.bridges.virtual_g1 import ScriptedRemote, parse_gantry, parse_remote_script, serve
+    from gvhc.runtime.robot_config import load_robot_config
 
     robot = load_robot_config(a.robot)
     remote = ScriptedRemote(parse_remote_script(a.remote))
@@ -163,7 +163,7 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
     rt_report = _prepare_realtime(rt_opts, "virtual_g1")
     tr = open_transport(a.transport, domain=a.domain, interface=a.interface, zenoh_mode=a.zenoh_mode,
                         listen=tuple(a.listen or ()), connect=tuple(a.connect or ()), discovery=a.dds_discovery)
-    from gvhc_runtime.realtime import enter_tick
+    from gvhc.runtime.realtime import enter_tick
 
     enter_tick(rt_opts, rt_report)
     print(f"virtual G1 ({robot.name}) serving rt/lowstate over {a.transport} ({rt_report.line()})", file=sys.stderr,
@@ -180,8 +180,8 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
 
 
 def cmd_reconstruct(a: argparse.Namespace) -> int:
-    from offline.reconstruct import ReconstructOptions, load_keypoints, parse_keypoints, reconstruct, with_overrides
-    from offline.registration import RegistrationConfig
+    from gvhc.offline.reconstruct import ReconstructOptions, load_keypoints, parse_keypoints, reconstruct, with_overrides
+    from gvhc.offline.registration import RegistrationConfig
 
     try:
         gaps = tuple(int(g) for g in a.gaps.split(","))
@@ -213,7 +213,7 @@ def _prepared_inputs(a: argparse.Namespace, say) -> Path:
     """RUN_DIR/inputs from --video through the chosen back-ends; skipped when nothing it depends on changed."""
     import json
 
-    from offline.backends import BackendOptions, parse_floats, parse_weights, prepare_inputs
+    from gvhc.offline.backends import BackendOptions, parse_floats, parse_weights, prepare_inputs
 
     if not a.video.is_file():
         raise GvhcError(f"--video {a.video}: no such file")
@@ -234,7 +234,7 @@ def _prepared_inputs(a: argparse.Namespace, say) -> Path:
 
 
 def cmd_eval_reconstruction(a: argparse.Namespace) -> int:
-    from offline.eval_reconstruction import write_eval
+    from gvhc.offline.eval_reconstruction import write_eval
 
     for need in (a.run_dir / "registration.npz", a.gt / "cameras.npz"):
         if not need.is_file():
@@ -253,7 +253,7 @@ def cmd_estimate_motion(a: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from offline.pose.estimate import EstimateConfig, estimate_motion
+    from gvhc.offline.pose.estimate import EstimateConfig, estimate_motion
 
     cfg = EstimateConfig(fps=a.fps)
     if a.fit_scale:
@@ -268,7 +268,7 @@ def cmd_estimate_motion(a: argparse.Namespace) -> int:
 
 
 def cmd_reference_build(a: argparse.Namespace) -> int:
-    from offline.reference import build_run_reference
+    from gvhc.offline.reference import build_run_reference
 
     ref = build_run_reference(a.run_dir, progress=_say)
     print(f"reference: {a.run_dir / 'reference.npz'}  {len(ref.joint_pos)} frames at {ref.fps:g} Hz, "
@@ -277,7 +277,7 @@ def cmd_reference_build(a: argparse.Namespace) -> int:
 
 
 def cmd_reference_render(a: argparse.Namespace) -> int:
-    from offline.render_reference import render
+    from gvhc.offline.render_reference import render
 
     out = render(a.run_dir, a.out, max_height=a.height, progress=_say)
     print(f"wrote {out}")
@@ -285,7 +285,7 @@ def cmd_reference_render(a: argparse.Namespace) -> int:
 
 
 def cmd_eval_motion(a: argparse.Namespace) -> int:
-    from offline.eval_motion import write_eval
+    from gvhc.offline.eval_motion import write_eval
 
     res = write_eval(a.run_dir, a.gt, a.json)
     print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in res.items()
@@ -294,7 +294,7 @@ def cmd_eval_motion(a: argparse.Namespace) -> int:
 
 
 def cmd_synth(a: argparse.Namespace) -> int:
-    from offline.synthetic.render import SynthOptions, synthesize
+    from gvhc.offline.synthetic.render import SynthOptions, synthesize
 
     if a.frames < 1 or a.width < 16 or a.height < 16 or a.fps <= 0:
         raise GvhcError("gvhc synth: --frames >= 1, --width and --height >= 16 and --fps > 0 are required")
@@ -304,7 +304,7 @@ def cmd_synth(a: argparse.Namespace) -> int:
     if a.corrupt == "default":
         from dataclasses import replace
 
-        from offline.synthetic.corrupt import DEFAULT, write_corrupted
+        from gvhc.offline.synthetic.corrupt import DEFAULT, write_corrupted
 
         bad = write_corrupted(out, out.with_name(out.name + "-corrupt"), replace(DEFAULT, seed=a.seed))
         print(f"wrote the corrupted copy to {bad}")
@@ -312,7 +312,7 @@ def cmd_synth(a: argparse.Namespace) -> int:
 
 
 def cmd_generate_video(a: argparse.Namespace) -> int:
-    from offline.video_source import PollPolicy, VeoOptions, generate_video
+    from gvhc.offline.video_source import PollPolicy, VeoOptions, generate_video
 
     if a.timeout <= 0:
         raise GvhcError(f"--timeout {a.timeout}: expected seconds > 0")
@@ -325,8 +325,8 @@ def cmd_generate_video(a: argparse.Namespace) -> int:
 
 
 def cmd_import_torchscript(a: argparse.Namespace) -> int:
-    from gvhc_runtime.policy_config import load_policy_config
-    from offline.torchscript_import import import_torchscript
+    from gvhc.runtime.policy_config import load_policy_config
+    from gvhc.offline.torchscript_import import import_torchscript
 
     cfg = load_policy_config(a.config)
     out = import_torchscript(a.torchscript, a.out, cfg)
@@ -335,27 +335,27 @@ def cmd_import_torchscript(a: argparse.Namespace) -> int:
 
 
 def cmd_log_info(a: argparse.Namespace) -> int:
-    from gvhc_runtime.log_info import format_log_info
+    from gvhc.runtime.log_info import format_log_info
 
     print(format_log_info(a.file))
     return 0
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
-    from replay.commands import replay_command
+    from gvhc.replay.commands import replay_command
 
     return replay_command(a)
 
 
 def cmd_report(a: argparse.Namespace) -> int:
-    from replay.commands import report_command
+    from gvhc.replay.commands import report_command
 
     return report_command(a)
 
 
 def cmd_assets_fetch(a: argparse.Namespace) -> int:
-    from gvhc_runtime.assets import fetch_mjcf
-    from gvhc_runtime.robot_config import load_robot_config
+    from gvhc.runtime.assets import fetch_mjcf
+    from gvhc.runtime.robot_config import load_robot_config
 
     for name in a.robot:
         path = fetch_mjcf(load_robot_config(name).mjcf)
@@ -556,10 +556,10 @@ def build_parser() -> argparse.ArgumentParser:
     af.add_argument("--robot", action="append", default=None)
     af.set_defaults(func=cmd_assets_fetch)
 
-    from robustness.cli import add_check_parser  # argparse only; the check's own imports wait for its command
+    from gvhc.robustness.cli import add_check_parser  # argparse only; the check's own imports wait for its command
 
     add_check_parser(sub)
-    from offline.train.cli import add_train_parsers
+    from gvhc.offline.train.cli import add_train_parsers
 
     add_train_parsers(sub)
     return p

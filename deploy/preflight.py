@@ -10,8 +10,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from gvhc_runtime.errors import BridgeError
-from gvhc_runtime.robot_config import RobotConfig
+from gvhc.runtime.errors import BridgeError
+from gvhc.runtime.robot_config import RobotConfig
 
 
 @dataclass(slots=True)
@@ -37,8 +37,8 @@ def preflight(bridge, robot: RobotConfig, *, rate_hz: float = 500.0, window_s: f
     Waits up to discovery_s for a first state (DDS discovery takes a few hundred ms), then listens for
     window_s and judges what it heard. realtime: the scheduling this process obtained
     (``RealtimeReport.to_dict()``), recorded as a check that fails only when it was required."""
-    from bridges.remote import is_zero
-    from safety.state_rules import FallDetector, StateSanity
+    from gvhc.bridges.remote import is_zero
+    from gvhc.safety.state_rules import FallDetector, StateSanity
 
     rep = PreflightReport()
     if realtime is not None:

@@ -11,7 +11,7 @@
 Every step runs a `gvhc` command (what a user would type); its output is shown and kept in OUT/logs/.
 The headline numbers go to OUT/summary.json and the terminal.
 
-    python -m offline.demo [--out out/demo] [--frames 72 --width 640 --height 360] ...
+    python -m gvhc.app.demo [--out out/demo] [--frames 72 --width 640 --height 360] ...
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import GvhcError
+from gvhc.runtime.errors import GvhcError
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
@@ -112,7 +112,7 @@ def _env() -> dict:
 
 
 def _popen(args, stdout) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "gvhc_runtime.cli", *map(str, args)], cwd=ROOT, env=_env(),
+    return subprocess.Popen([sys.executable, "-m", "gvhc.app.cli", *map(str, args)], cwd=ROOT, env=_env(),
                             stdout=stdout, stderr=subprocess.STDOUT)
 
 
@@ -301,7 +301,7 @@ def deploy_once(d: Demo, scene: Path, reference: Path, pl: Plan, domain: int) ->
         if rc != 0:
             raise DemoError(f"demo: the runtime failed (exit {rc}: {summary.get('exit_reason', 'see its log')}; "
                             f"{timing}); see {runtime.log}:\n{_tail(runtime.text)}")
-        from gvhc_runtime.log_reader import read_log
+        from gvhc.runtime.log_reader import read_log
 
         modes = [(e["data"]["from"], e["data"]["to"]) for e in read_log(out / "run.mcap").events if e["kind"] == "mode"]
         if ("RUN", "DAMP") not in modes:
@@ -314,8 +314,8 @@ def deploy_once(d: Demo, scene: Path, reference: Path, pl: Plan, domain: int) ->
 
 
 def deploy(d: Demo) -> dict:
-    from controllers.path_follow import load_root_path
-    from offline.deploy_scene import write_deploy_scene
+    from gvhc.controllers.path_follow import load_root_path
+    from gvhc.offline.deploy_scene import write_deploy_scene
 
     o = d.opts
     s = d.step("deploy", "the virtual G1 in the recovered scene (its own process, DDS on loopback); the runtime "
@@ -337,16 +337,16 @@ def deploy(d: Demo) -> dict:
 
 def deployment_result(d: Demo, pl: Plan, scene: Path) -> dict:
     """The runtime's summary, the virtual G1's counters, and what the log says about modes and falls."""
-    from bridges.scene_file import load_scene
-    from gvhc_runtime.log_reader import read_log
-    from gvhc_runtime.robot_config import load_robot_config
+    from gvhc.bridges.scene_file import load_scene
+    from gvhc.runtime.log_reader import read_log
+    from gvhc.runtime.robot_config import load_robot_config
 
     summary = json.loads((d.out / "run_summary.json").read_text())
     vg = _status(d.out / "virtual_g1.json") or {}
     log = read_log(d.out / "run.mcap")
     modes = [(e["data"]["from"], e["data"]["to"], e["data"]["reason"]) for e in log.events if e["kind"] == "mode"]
     robot = load_robot_config("g1_29dof")
-    standing = upright_while_driven(log, float(load_scene(scene).start_pos[2]), robot.safety.max_tilt_rad)
+    standing = upright_while_driven(log, float(load_scene(scene).start_pos[2]), robot.safety)
     return {"plan": asdict(pl), "modes": [f"{a}->{b} ({r})" for a, b, r in modes],
             "remote_sequence_ok": [(a, b) for a, b, _ in modes[:3]] == [("PASSIVE", "STAND"), ("STAND", "RUN"),
                                                                           ("RUN", "DAMP")],
@@ -359,11 +359,11 @@ def deployment_result(d: Demo, pl: Plan, scene: Path) -> dict:
                                                   "dropped_mode_machine", "timeouts", "stalls", "stalled_s")}}
 
 
-def upright_while_driven(log, ground_z: float, max_tilt_rad: float) -> dict:
+def upright_while_driven(log, ground_z: float, limits) -> dict:
     """Base height above the start's ground and tilt, from the simulator's ground truth, over the ticks in
-    STAND or RUN (after Select the robot is in DAMP and sinks, as a G1 does): fell = pelvis lower than
-    0.5 m or tilted past the robot config's limit."""
-    from gvhc_runtime.records import Mode
+    STAND or RUN (after Select the robot is in DAMP and sinks, as a G1 does): fell = pelvis lower than the
+    robot config's fall height or tilted past its limit (``limits``: its SafetyConfig)."""
+    from gvhc.runtime.records import Mode
 
     gt, md = log.ground_truth, log.mode
     none = {"fell": None, "min_base_height_m": None, "max_tilt_rad": None}
@@ -376,7 +376,8 @@ def upright_while_driven(log, ground_z: float, max_tilt_rad: float) -> dict:
     height = gt["pos_w"][sel, 2] - ground_z
     q = gt["quat_wxyz"][sel]
     tilt = np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0))
-    return {"fell": bool(height.min() < 0.5 or tilt.max() > max_tilt_rad), "min_base_height_m": float(height.min()),
+    fell = height.min() < limits.fall_height_m or tilt.max() > limits.max_tilt_rad
+    return {"fell": bool(fell), "min_base_height_m": float(height.min()),
             "max_tilt_rad": float(tilt.max())}
 
 
@@ -493,7 +494,7 @@ def run_demo(o: DemoOptions) -> dict:
 
 
 def parse_args(argv: list[str] | None = None) -> DemoOptions:
-    p = argparse.ArgumentParser(prog="python -m offline.demo", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m gvhc.app.demo", description=__doc__.split("\n")[0])
     dflt = DemoOptions()
     p.add_argument("--out", type=Path, default=dflt.out)
     p.add_argument("--scene", default=dflt.scene)

@@ -1,23 +1,31 @@
-"""Wires a run together from options: robot config, bridge, controllers, mode machine, safety, log.
+"""The composition root: a run put together from its options (robot config, bridge, controllers, mode
+machine, safety, log) and the seams a test or a tool adds through.
 
-The only module of ``gvhc_runtime`` that imports ``bridges``, ``controllers`` and ``safety``; the CLI and
-the tests build runs through it, so a run in a test is the run a user gets.
+The CLI, the tests, the benchmarks and `gvhc check` all build runs here, so a run in a test is the run a
+user gets; nothing patches the finished Runtime. The seams (ARCHITECTURE.md):
+  wrap_bridge(parts) -> the bridge the loop talks to (the opened one stays ``Run.bridge`` and is closed);
+  operators: operators, or factories of one from ``parts``, after the configured ones;
+  log: a TickLog, or a factory of one from ``parts``, instead of the one ``--log`` / ``--live`` opens;
+  wrap_policy(policy) -> what RUN's policy controller calls (``act``, ``reset``, ``n_recurrent``, ...).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from gvhc_runtime.errors import ConfigError
-from gvhc_runtime.loop import Runtime
-from gvhc_runtime.onnx_policy import OnnxPolicy
-from gvhc_runtime.policy_config import PolicyConfig, load_policy_config
-from gvhc_runtime.records import Mode
-from gvhc_runtime.robot_config import RobotConfig, load_robot_config
+from gvhc.runtime.contracts import Bridge
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.contracts import Operator, TickLog
+from gvhc.runtime.loop import Runtime
+from gvhc.runtime.onnx_policy import OnnxPolicy
+from gvhc.runtime.policy_config import PolicyConfig, load_policy_config
+from gvhc.runtime.records import Mode
+from gvhc.runtime.robot_config import RobotConfig, load_robot_config
 
 
 @dataclass(slots=True)
@@ -89,6 +97,19 @@ def check_command_range(cmd: tuple[float, float, float], policy: PolicyConfig) -
                               f"({policy.source})")
 
 
+@dataclass(frozen=True, slots=True)
+class Parts:
+    """What a seam's factory may use, built before the loop is assembled."""
+
+    robot: RobotConfig
+    bridge: Bridge  # the bridge the run opened (before wrap_bridge)
+    policy_controller: object | None  # RUN's PolicyController, when a policy was given
+
+
+OperatorSeam = Operator | Callable[[Parts], Operator]
+LogSeam = TickLog | Callable[[Parts], TickLog]
+
+
 @dataclass(slots=True)
 class Run:
     """Everything one run holds; close() releases the bridge and the log."""
@@ -122,14 +143,14 @@ def load_policy(robot: RobotConfig, path: Path, config: Path | None) -> OnnxPoli
 
 def _make_bridge(robot: RobotConfig, opts: RunOptions):
     if opts.bridge == "mujoco":
-        from bridges.mujoco_bridge import MujocoBridge
-        from bridges.mujoco_model import SimOptions
+        from gvhc.bridges.mujoco_bridge import MujocoBridge
+        from gvhc.bridges.mujoco_model import SimOptions
 
         return MujocoBridge(robot, SimOptions(dt=opts.physics_dt, pd_model=opts.pd_model, scene=opts.scene),  # type: ignore[arg-type]
                             lockstep=opts.lockstep, initial_pose=opts.initial_pose)  # type: ignore[arg-type]
     if opts.bridge in ("dds", "zenoh"):
-        from bridges.g1_bridge import G1Bridge
-        from bridges.transport import open_transport
+        from gvhc.bridges.g1_bridge import G1Bridge
+        from gvhc.bridges.transport import open_transport
 
         w = opts.wire or WireOptions()
         if not (w.arm or w.observe or w.shadow):
@@ -161,7 +182,7 @@ def _foreign_publisher_monitor(bridge):
 def _foreign_publisher_check(bridge, damp: bool):
     """Per tick: another writer on rt/lowcmd is the most dangerous thing on this wire -> DAMP (or an alert
     only, when so configured), naming the writer."""
-    from safety.verdict import Level, Verdict
+    from gvhc.safety.verdict import Level, Verdict
 
     level = Level.DAMP if damp else Level.CLAMPED
 
@@ -178,7 +199,7 @@ def _foreign_publisher_check(bridge, damp: bool):
 def _make_follower(opts: RunOptions, bridge, policy: OnnxPolicy | None, policy_ctl):
     """The --follow operator: the velocity command steered along the reference's root path from the
     bridge's base pose (the simulator's ground truth: nothing on a real G1 measures its position)."""
-    from controllers.path_follow import FollowConfig, FollowOperator, load_root_path
+    from gvhc.controllers.path_follow import FollowConfig, FollowOperator, load_root_path
 
     if policy is None or policy_ctl is None:
         raise ConfigError("--follow steers a velocity-command policy: give --policy")
@@ -194,14 +215,17 @@ def _make_follower(opts: RunOptions, bridge, policy: OnnxPolicy | None, policy_c
                           FollowConfig(max_cmd=limits), update_dt=policy.cfg.policy_dt)  # type: ignore[arg-type]
 
 
-def build_run(opts: RunOptions) -> Run:
-    from controllers.damping import DampingController, PassiveController
-    from controllers.modes import ModeMachine, ScheduledOperator, check_schedule, parse_schedule
-    from controllers.policy import PolicyController, stand_pose
-    from controllers.stand import StandController
-    from safety.layer import SafetyLayer
-    from safety.model_rules import BalanceRule, SelfCollisionRule
-    from safety.pin_model import PinModel
+def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None = None,
+              operators: Sequence[OperatorSeam] = (), log: LogSeam | None = None,
+              wrap_policy: Callable[[OnnxPolicy], OnnxPolicy] | None = None) -> Run:
+    """The run of ``opts``, with the seams of the module docstring."""
+    from gvhc.controllers.damping import DampingController, PassiveController
+    from gvhc.controllers.modes import ModeMachine, ScheduledOperator, check_schedule, parse_schedule
+    from gvhc.controllers.policy import PolicyController, stand_pose
+    from gvhc.controllers.stand import StandController
+    from gvhc.safety.layer import SafetyLayer
+    from gvhc.safety.model_rules import BalanceRule, SelfCollisionRule
+    from gvhc.safety.pin_model import PinModel
 
     robot = load_robot_config(opts.robot)
     if opts.watchdog_ticks is not None:
@@ -215,6 +239,8 @@ def build_run(opts: RunOptions) -> Run:
     if opts.operator == "schedule":
         check_schedule(schedule)
     policy = load_policy(robot, opts.policy, opts.policy_config) if opts.policy else None
+    if log is not None and (opts.log is not None or opts.live is not None):
+        raise ConfigError("build_run: a log seam and --log/--live together; the seam replaces the run's log")
     if opts.operator not in ("schedule", "remote", "keyboard", "zenoh"):
         raise ConfigError(f"--operator {opts.operator!r}: expected schedule, remote, keyboard or zenoh")
     if opts.operator == "schedule" and any(m == Mode.RUN for _, m in schedule) and policy is None:
@@ -230,7 +256,8 @@ def build_run(opts: RunOptions) -> Run:
         policy_ctl = None
         if policy is not None:
             check_command_range(opts.command, policy.cfg)
-            policy_ctl = PolicyController(robot, policy, opts.tick_dt, np.array(opts.command, dtype=np.float64))
+            acting = wrap_policy(policy) if wrap_policy is not None else policy
+            policy_ctl = PolicyController(robot, acting, opts.tick_dt, np.array(opts.command, dtype=np.float64))
             first = policy.motion_table.joint_pos[0] if policy.motion_table is not None else None
             q_stand = stand_pose(robot, policy.cfg, first)
             controllers[Mode.RUN] = policy_ctl
@@ -238,40 +265,40 @@ def build_run(opts: RunOptions) -> Run:
         controllers[Mode.STAND] = stand
         machine = ModeMachine(controllers)
         observe = opts.wire is not None and opts.wire.observe
-        operators: list = []
+        ops: list = []
         follower = _make_follower(opts, bridge, policy, policy_ctl) if opts.follow is not None else None
         if not observe and opts.operator == "schedule":
-            operators.append(ScheduledOperator(schedule))
+            ops.append(ScheduledOperator(schedule))
         elif not observe:
             # with --follow the follower owns the velocity command; the operator only drives the modes
             command = policy_ctl.velocity if policy_ctl and follower is None else None
             max_cmd = policy.cfg.command.max if policy else [0.0, 0.0, 0.0]
             if opts.operator == "remote":
-                from bridges.remote_operator import RemoteOperator
+                from gvhc.bridges.remote_operator import RemoteOperator
 
-                operators.append(RemoteOperator(command, max_cmd))
+                ops.append(RemoteOperator(command, max_cmd))
             elif opts.operator == "keyboard":
-                from bridges.operator_inputs import KeyboardOperator
+                from gvhc.bridges.operator_inputs import KeyboardOperator
 
-                operators.append(KeyboardOperator(command, max_cmd))
+                ops.append(KeyboardOperator(command, max_cmd))
             else:
-                from bridges.operator_inputs import ZenohOperator
-                from bridges.transport import ZenohEndpoints, ZenohTransport
+                from gvhc.bridges.operator_inputs import ZenohOperator
+                from gvhc.bridges.transport import ZenohEndpoints, ZenohTransport
 
                 listen = opts.operator_listen or (() if opts.operator_zenoh else (OPERATOR_LISTEN,))
                 operator_session = ZenohTransport(ZenohEndpoints("peer", listen, opts.operator_zenoh,
                                                                  opts.operator_credentials))
                 closers.append(operator_session.close)
-                operators.append(ZenohOperator(operator_session, command, max_cmd))
+                ops.append(ZenohOperator(operator_session, command, max_cmd))
         if follower is not None and not observe:
-            operators.append(follower)  # after the mode operators: it sees this tick's mode requests applied next tick
+            ops.append(follower)  # after the mode operators: it sees this tick's mode requests applied next tick
         pin_model = PinModel(robot)
         sc = robot.safety
         rules = [SelfCollisionRule(pin_model, sc.self_collision_clearance_m, hard_m=sc.self_collision_hard_m,
                                    persist=sc.self_collision_persist),
                  BalanceRule(pin_model, robot.safety.support_margin_m, standing=lambda: stand.done)]
         if opts.osqp_filter:
-            from safety.osqp_filter import OsqpFilter
+            from gvhc.safety.osqp_filter import OsqpFilter
 
             # first, so the rules after it check the corrected command as a backstop
             rules.insert(0, OsqpFilter(robot, pin_model))
@@ -287,16 +314,21 @@ def build_run(opts: RunOptions) -> Run:
             if bridge.publish:
                 import sys
 
-                from gvhc_runtime.preflight import require_preflight
+                from gvhc.deploy.preflight import require_preflight
 
                 require_preflight(bridge, robot, need_remote=opts.operator == "remote",
                                   window_s=(opts.wire or WireOptions()).preflight_s,
                                   rate_hz=(opts.wire or WireOptions()).preflight_rate_hz,
                                   realtime=opts.realtime, require_realtime=opts.require_realtime,
                                   print_fn=lambda m: print(m, file=sys.stderr))
-        log = None
+        parts = Parts(robot, bridge, policy_ctl)
+        loop_bridge = wrap_bridge(parts) if wrap_bridge is not None else bridge
+        ops += [op(parts) if callable(op) and not hasattr(op, "poll") else op for op in operators]
+        tick_log = None
+        if log is not None:
+            tick_log = log(parts) if callable(log) and not hasattr(log, "append") else log
         if opts.log is not None:
-            from gvhc_runtime.log_writer import McapLogWriter
+            from gvhc.runtime.log_writer import McapLogWriter
 
             n_obs = policy_ctl.obs_builder.dim if policy_ctl else 0
             n_act = policy.cfg.n_action if policy else 0
@@ -309,26 +341,29 @@ def build_run(opts: RunOptions) -> Run:
                 meta["policy_config"] = policy.cfg.to_json()
                 meta["policy_obs_layout"] = json.dumps(policy_ctl.obs_builder.layout)
                 meta["policy_onnx"] = _policy_file_meta(policy.path)
-            log = McapLogWriter(opts.log, n_motor=robot.n, n_obs=n_obs, n_action=n_act, metadata=meta,
+            tick_log = McapLogWriter(opts.log, n_motor=robot.n, n_obs=n_obs, n_action=n_act, metadata=meta,
                                 n_recurrent=policy.n_recurrent if policy else 0)
         if opts.live is not None:
             import sys
 
-            from gvhc_runtime.log_writer import Layout
-            from replay.live_feed import LiveFeed
-            from replay.live_view import parse_endpoint
+            from gvhc.runtime.log_writer import Layout
+            from gvhc.replay.live_feed import LiveFeed
+            from gvhc.replay.live_view import parse_endpoint
 
             host, port = parse_endpoint(opts.live)
             layout = Layout(robot.n, policy_ctl.obs_builder.dim if policy_ctl else 0,
                             policy.cfg.n_action if policy else 0)
-            log = LiveFeed(opts.robot, layout, host, port, tick_dt=opts.tick_dt, inner=log,
+            tick_log = LiveFeed(opts.robot, layout, host, port, tick_dt=opts.tick_dt, inner=tick_log,
                            print_fn=lambda m: print(m, file=sys.stderr, flush=True))
-        runtime = Runtime(bridge, machine, SafetyLayer(robot, rules), tick_dt=opts.tick_dt, operators=operators,
-                          log=log, fall_tilt_rad=robot.safety.max_tilt_rad, status=opts.status,
+        runtime = Runtime(loop_bridge, machine, SafetyLayer(robot, rules), tick_dt=opts.tick_dt, operators=ops,
+                          log=tick_log, fall_tilt_rad=robot.safety.max_tilt_rad,
+                          fall_height_m=robot.safety.fall_height_m, status=opts.status,
                           monitors=monitors, checks=checks)
     except BaseException:
         for close in closers:
             close()
         bridge.close()
         raise
-    return Run(robot, runtime, bridge, policy.cfg if policy else None, log, closers, follower, policy_ctl)
+    # the run closes the log it opened; a log given through the seam belongs to the caller
+    owned = tick_log if log is None else None
+    return Run(robot, runtime, bridge, policy.cfg if policy else None, owned, closers, follower, policy_ctl)

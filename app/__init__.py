@@ -1,0 +1,1 @@
+"""The application layer: the `gvhc` command line and the demo, over everything else."""
