@@ -40,19 +40,11 @@ def cmd_run(a: argparse.Namespace) -> int:
                        preflight_rate_hz=a.preflight_rate_hz)
     if a.bridge in ("dds", "zenoh") and a.lockstep:
         raise GvhcError(f"--lockstep needs the in-process simulator; --bridge {a.bridge} runs on the wall clock")
-    if a.pd_model is None:  # the simulator's motor model: what the policy says it trained with, else explicit
-        a.pd_model = "explicit"
-        if a.policy is not None and a.bridge == "mujoco" and a.policy.is_file():
-            from gvhc.runtime.onnx_policy import read_metadata
-
-            trained = read_metadata(a.policy).get("pd_model")
-            if trained in ("explicit", "implicit"):
-                a.pd_model = trained
     opts = RunOptions(
         robot=a.robot, bridge=a.bridge, policy=a.policy, policy_config=a.policy_config,
         command=parse_command(a.command), duration_s=a.duration, lockstep=a.lockstep, tick_dt=1.0 / a.rate,
         physics_dt=a.physics_dt, pd_model=a.pd_model, scene=a.scene, initial_pose=a.initial_pose, schedule=a.schedule,
-        log=a.log, status=a.status if a.status is not None else sys.stderr.isatty(), wire=wire,
+        log=a.log, status=a.status, wire=wire,
         operator=a.operator, watchdog_ticks=a.watchdog_ticks, osqp_filter=a.osqp_filter,
         operator_zenoh=tuple(a.operator_connect or ()), operator_listen=tuple(a.operator_listen or ()),
         operator_credentials=a.operator_credentials, live=a.live, follow=a.follow,
@@ -567,8 +559,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.cmd == "run" and args.schedule is None:
-        args.schedule = "stand@0,run@2" if args.policy else "stand@0"
     if args.cmd == "assets" and not args.robot:
         args.robot = ["g1_29dof"]
     try:

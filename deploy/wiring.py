@@ -39,12 +39,13 @@ class RunOptions:
     lockstep: bool = True
     tick_dt: float = 0.002
     physics_dt: float = 0.002
-    pd_model: str = "explicit"
+    # the simulator's motor model; None: the one the policy's ONNX says it trained with, else explicit
+    pd_model: str | None = None
     scene: Path | None = None  # a scene file (bridges/scene_file.py), e.g. RUN_DIR/scene.xml
     initial_pose: str = "default"
-    schedule: str = "stand@0,run@2"
+    schedule: str | None = None  # None: stand@0, and run@2 when a policy is given
     log: Path | None = None
-    status: bool = False
+    status: bool | None = None  # the one-line status on stderr; None: when stderr is a terminal
     wire: WireOptions | None = None  # for --bridge dds / zenoh
     operator: str = "schedule"  # schedule | remote | keyboard | zenoh
     operator_zenoh: tuple[str, ...] = ()  # endpoints the zenoh operator session connects to
@@ -133,6 +134,26 @@ class Run:
             self.bridge.close()
 
 
+def resolved(opts: RunOptions) -> RunOptions:
+    """``opts`` with every default that depends on the rest filled in: what the run, its log metadata and
+    a replay of it see (the same for gvhc run, a test and gvhc check)."""
+    import dataclasses
+    import sys
+
+    pd_model = opts.pd_model
+    if pd_model is None:
+        pd_model = "explicit"
+        if opts.policy is not None and opts.bridge == "mujoco" and Path(opts.policy).is_file():
+            from gvhc.runtime.onnx_policy import read_metadata
+
+            trained = read_metadata(opts.policy).get("pd_model")
+            if trained in ("explicit", "implicit"):
+                pd_model = trained
+    schedule = opts.schedule if opts.schedule is not None else ("stand@0,run@2" if opts.policy else "stand@0")
+    status = opts.status if opts.status is not None else sys.stderr.isatty()
+    return dataclasses.replace(opts, pd_model=pd_model, schedule=schedule, status=status)
+
+
 def load_policy(robot: RobotConfig, path: Path, config: Path | None) -> OnnxPolicy:
     cfg = load_policy_config(config) if config is not None else None
     policy = OnnxPolicy(path, cfg)
@@ -218,7 +239,8 @@ def _make_follower(opts: RunOptions, bridge, policy: OnnxPolicy | None, policy_c
 def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None = None,
               operators: Sequence[OperatorSeam] = (), log: LogSeam | None = None,
               wrap_policy: Callable[[OnnxPolicy], OnnxPolicy] | None = None) -> Run:
-    """The run of ``opts``, with the seams of the module docstring."""
+    """The run of ``opts`` (its defaults filled in by :func:`resolved`), with the seams of the module
+    docstring."""
     from gvhc.controllers.damping import DampingController, PassiveController
     from gvhc.controllers.modes import ModeMachine, ScheduledOperator, check_schedule, parse_schedule
     from gvhc.controllers.policy import PolicyController, stand_pose
@@ -227,6 +249,7 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
     from gvhc.safety.model_rules import BalanceRule, SelfCollisionRule
     from gvhc.safety.pin_model import PinModel
 
+    opts = resolved(opts)
     robot = load_robot_config(opts.robot)
     if opts.watchdog_ticks is not None:
         if not 1 <= opts.watchdog_ticks < round(LOST_STATE_S / opts.tick_dt):

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gvhc.offline.similarity import kabsch, sim_matrix
+
 RAY_SCALE = 0.5  # slopes of a ~55-65 degree field of view reach about this: the monomials stay O(1)
 EXPONENTS = [(i, d - i) for d in (1, 2, 3) for i in range(d, -1, -1)]  # (power of x/z, power of y/z)
 
@@ -132,7 +134,6 @@ class BendProblem:
     def poses(self, T_cam_world: np.ndarray, coeffs: np.ndarray, fixed: int = 0, scale: bool = True) -> np.ndarray:
         """One Jacobi sweep over the poses: per frame, the world-to-camera similarity (Umeyama) taking the
         partners' world points onto the frame's corrected points; frame ``fixed`` stays."""
-        from gvhc.offline.registration import kabsch, sim_matrix
 
         dst = self.corrected(coeffs)
         src = self.world(T_cam_world, dst)[self.partner]

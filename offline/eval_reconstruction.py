@@ -19,7 +19,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from gvhc.offline.alignment import Alignment
-from gvhc.offline.registration import load_registration, sim_parts
+from gvhc.offline.registration import load_registration
+from gvhc.offline.similarity import sim_parts
 
 
 def aligned_to_truth(T_cam_Y: np.ndarray, al: Alignment, T_world_cam_gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

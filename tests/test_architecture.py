@@ -85,6 +85,38 @@ def test_no_package_level_cycle():
             visit(node, [node])
 
 
+def test_no_module_level_cycle():
+    """No two modules import each other, directly or round a loop, function-local imports included (the
+    registration and the depth bend once did: the similarity maths now has a module of its own)."""
+    mods: dict[str, Path] = {}
+    for folder, (name, _) in LAYERS.items():
+        for path in _modules(folder):
+            parts = [p for p in path.relative_to(ROOT / folder).with_suffix("").parts if p != "__init__"]
+            mods[".".join(["gvhc", name, *parts])] = path
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for m, path in mods.items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names: list[str] = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]  # a module by name too
+            graph[m] |= {n for n in names if n in mods and n != m}
+    done: set[str] = set()
+
+    def visit(node: str, stack: list[str]) -> None:
+        for nxt in sorted(graph[node]):
+            if nxt in stack:
+                pytest.fail("module cycle: " + " -> ".join(stack[stack.index(nxt):] + [nxt]))
+            if nxt not in done:
+                visit(nxt, stack + [nxt])
+        done.add(node)
+
+    for node in sorted(graph):
+        if node not in done:
+            visit(node, [node])
+
+
 def test_the_core_imports_nothing_of_the_project_but_itself():
     assert _package_graph()["runtime"] == set()
 

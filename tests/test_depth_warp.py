@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from gvhc.offline.depth_warp import BendProblem, apply_warp, basis, n_terms, refine
-from gvhc.offline.registration import kabsch, sim_matrix, sim_parts
+from gvhc.offline.similarity import kabsch, sim_matrix, sim_parts
 
 
 def _scene(n_cams: int = 5, n_pts: int = 600, seed: int = 0):

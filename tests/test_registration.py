@@ -8,7 +8,8 @@ import imageio.v2 as iio
 import numpy as np
 import pytest
 
-from gvhc.offline.registration import Registration, RegistrationConfig, kabsch, register
+from gvhc.offline.registration import Registration, RegistrationConfig, register
+from gvhc.offline.similarity import kabsch
 
 CFG = RegistrationConfig(gaps=(1, 2, 4, 8, 16))
 
@@ -49,7 +50,8 @@ def test_kabsch_recovers_a_known_transform():
 
 
 def test_pose_graph_solves_per_frame_scale_and_keeps_frame_0_at_one():
-    from gvhc.offline.registration import Edge, sim_matrix, sim_parts, solve_pose_graph
+    from gvhc.offline.registration import Edge, solve_pose_graph
+    from gvhc.offline.similarity import sim_matrix, sim_parts
 
     rng = np.random.default_rng(1)
     n = 6
@@ -131,7 +133,7 @@ def test_registration_undoes_per_frame_depth_scale_drift(bench):
         reg = register(frames, drifted, valid, masks, RegistrationConfig(gaps=CFG.gaps, scale=scale))
         errs[scale] = float(_ate(reg, cams).mean())
         if scale:
-            from gvhc.offline.registration import sim_parts
+            from gvhc.offline.similarity import sim_parts
 
             s = sim_parts(reg.T_cam_world)[0]  # x_t = s_t R_t y + t_t: s_t is frame t's depth scale
             assert np.abs(s / drift - 1.0).max() < 0.01, (s, drift)
