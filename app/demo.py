@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gvhc.runtime import spatial
 from gvhc.runtime.errors import GvhcError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -375,7 +376,7 @@ def upright_while_driven(log, ground_z: float, limits) -> dict:
         return none
     height = gt["pos_w"][sel, 2] - ground_z
     q = gt["quat_wxyz"][sel]
-    tilt = np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0))
+    tilt = spatial.tilt(q)
     fell = height.min() < limits.fall_height_m or tilt.max() > limits.max_tilt_rad
     return {"fell": bool(fell), "min_base_height_m": float(height.min()),
             "max_tilt_rad": float(tilt.max())}

@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 import websockets
 
-from gvhc.runtime.log_writer import Layout, McapLogWriter
+from gvhc.runtime.log_schema import Layout
+from gvhc.runtime.log_writer import McapLogWriter
 from gvhc.runtime.records import BasePose, JointCommand, Mode, RobotState
 from gvhc.deploy.wiring import RunOptions, build_run
 from gvhc.replay.live_feed import LiveFeed

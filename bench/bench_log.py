@@ -124,6 +124,70 @@ def baseline(ticks: int, rate_hz: float, pool_size: int) -> tuple[float, float]:
     return float(np.percentile(lat, 50)) / 1e3, float(np.percentile(lat, 99)) / 1e3
 
 
+def encoder_cost(slots: int = 40, slot_rows: int = 100) -> tuple[float, float]:
+    """(hand, protobuf runtime) encode time [us per tick] of the per-tick channels (/state, /command,
+    /timing, /policy, /ground_truth) of slots of G1 rows with every optional input present: the writer
+    child's hand encoder against message classes built from the same schema (``proto_schema``), filled
+    and serialised one message at a time. Both outputs are checked to decode to the same values."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    from gvhc.runtime.log_schema import F_BASE, F_FAULT, F_POLICY, F_TEMP, PROTO_CHANNELS, Layout, proto_schema
+    from gvhc.runtime.log_writer import _Encoder
+
+    layout = Layout(N_MOTOR, N_OBS, N_ACTION)
+    cols = layout.cols
+    rng = np.random.default_rng(1)
+    rows = rng.standard_normal((slot_rows, layout.width))
+    rows[:, cols["flags"]] = F_POLICY | F_BASE | F_TEMP | F_FAULT
+    rows[:, cols["overrun"]] = 0.0
+    rows[:, cols["motor_fault"]] = 0.0
+    rows[:, cols["tick"]] = np.arange(slot_rows)[:, None]
+    topics = ("/state", "/command", "/timing", "/policy", "/ground_truth")
+    pool = descriptor_pool.DescriptorPool()
+    classes = {}
+    for topic in topics:
+        name, fds = proto_schema(topic)
+        for fdp in descriptor_pb2.FileDescriptorSet.FromString(fds).file:
+            pool.Add(fdp)
+        classes[topic] = message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+    enc = _Encoder(layout)
+    flags = rows[:, cols["flags"].start].astype(np.int64)
+
+    def hand() -> dict[str, list]:
+        ext = enc.ext(rows, flags)
+        return {topic: enc.fixed(topic, ext, flags) for topic in topics}
+
+    def runtime() -> dict[str, list]:
+        out: dict[str, list] = {topic: [] for topic in topics}
+        for row, fl in zip(rows, flags.tolist()):
+            for topic in topics:
+                msg = classes[topic]()
+                for f in PROTO_CHANNELS[topic][1]:
+                    if not f.column or (f.flag and not fl & f.flag):
+                        continue
+                    v = row[cols[f.column]]
+                    if f.type == "bytes":
+                        setattr(msg, f.name, v.tobytes())
+                    elif f.repeated:
+                        getattr(msg, f.name).extend(v.astype(np.int64).tolist() if f.type == "sfixed64" else v.tolist())
+                    else:
+                        setattr(msg, f.name, bool(v[0]) if f.type == "bool" else float(v[0]))
+                out[topic].append(msg.SerializeToString())
+        return out
+
+    a, b = hand(), runtime()
+    for topic in topics:  # the same message, field by field (the hand bytes lack only the tick varint)
+        mine, theirs = classes[topic].FromString(a[topic][0]), classes[topic].FromString(b[topic][0])
+        assert mine == theirs, topic
+    times = {}
+    for label, fn in (("hand", hand), ("runtime", runtime)):
+        t0 = time.perf_counter()
+        for _ in range(slots):
+            fn()
+        times[label] = (time.perf_counter() - t0) / (slots * slot_rows) * 1e6
+    return times["hand"], times["runtime"]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--ticks", type=int, default=50000)
@@ -162,6 +226,10 @@ def main() -> None:
     print(f"  baseline  one bare np.concatenate of the same arrays, same pacing: p50 {base50:.1f} us  "
           f"p99 {base99:.1f} us")  # fmt: skip
     print(f"  close() returned {paced['total_s'] - paced['loop_s']:.3f} s after the last tick")
+    hand_us, runtime_us = encoder_cost()
+    print(f"protobuf encoding in the writer child, per tick (5 channels, G1 sizes): hand encoder {hand_us:.1f} us, "
+          f"the protobuf runtime (message classes of the same schema) {runtime_us:.1f} us: "
+          f"{runtime_us / hand_us:.0f}x; the same messages either way")
 
 
 if __name__ == "__main__":

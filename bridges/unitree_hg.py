@@ -42,7 +42,6 @@ in LowState_: read it from LowState_ and pass it to ``make_lowcmd`` / ``LowCmdCo
 """
 
 # no "from __future__ import annotations": cyclonedds resolves the field annotations at run time
-import math
 import struct
 import sys
 from dataclasses import dataclass
@@ -58,6 +57,7 @@ from cyclonedds.internal import InvalidSample
 from gvhc.bridges.crc import crc32_words, crc32_words_be
 from gvhc.runtime.errors import BridgeError, ConfigError
 from gvhc.runtime.records import REMOTE_BYTES, JointCommand, RobotState
+from gvhc.runtime.spatial import quat_to_rpy
 
 N_SLOTS = 35  # motor slots in LowCmd_ / LowState_ (the G1 uses 29, or 23)
 LOWCMD_SIZE = 1004  # bytes, C layout (what the CRC covers, minus the last word)
@@ -428,14 +428,6 @@ def lowstate_to_state(msg: LowState_, n: int, t: float) -> RobotState:
         motor_temp=a[3],
         motor_fault=a[4].astype(np.int64),
     )
-
-
-def quat_to_rpy(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-    """wxyz quaternion (world <- body) -> roll, pitch, yaw (Z-Y-X Euler angles) [rad]."""
-    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (qw * qy - qz * qx))))
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return roll, pitch, yaw
 
 
 def make_lowstate(

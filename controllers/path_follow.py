@@ -23,6 +23,7 @@ import numpy as np
 from gvhc.controllers.velocity_command import VelocityCommand
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.records import BasePose, Mode, RobotState
+from gvhc.runtime.spatial import quat_yaw
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,13 +96,6 @@ class FollowStep:
     hold_i: np.ndarray  # (2,) heading-frame velocity the end-point integral adds [m/s]; feed to the next update
 
 
-def yaw_of(quat_wxyz: np.ndarray) -> np.ndarray:
-    """(...,) heading about world z [rad] of orientations (..., 4) wxyz."""
-    q = np.asarray(quat_wxyz, dtype=np.float64)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def wrap(a: float) -> float:
     """Angle into [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
@@ -166,7 +160,7 @@ def load_root_path(path: Path, body: str = "pelvis", smooth_s: float = 0.8) -> R
     b = names.index(body)
     if pos.ndim != 3 or quat.ndim != 3 or pos.shape[:2] != quat.shape[:2] or len(pos) < 1:
         raise ConfigError(f"--follow {path}: body_pos_w {pos.shape} and body_quat_w {quat.shape} do not match")
-    return path_from_samples(pos[:, b, :2], yaw_of(quat[:, b]), fps, smooth_s)
+    return path_from_samples(pos[:, b, :2], quat_yaw(quat[:, b]), fps, smooth_s)
 
 
 def project(path: RootPath, p_xy: np.ndarray, s_lo: float, s_hi: float) -> tuple[float, float]:
@@ -300,7 +294,7 @@ class FollowOperator:
             self.command.set(_STOP, "path follower")
             return
         p = np.asarray(pose.pos_w[:2], dtype=np.float64)
-        yaw = float(yaw_of(pose.quat_wxyz))
+        yaw = float(quat_yaw(pose.quat_wxyz))
         c, si = math.cos(yaw), math.sin(yaw)
         v = pose.lin_vel_b  # the heading frame's x, y are the body frame's for a pelvis near upright
         v_xy = np.array([c * v[0] - si * v[1], si * v[0] + c * v[1]])

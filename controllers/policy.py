@@ -11,7 +11,8 @@ import numpy as np
 from gvhc.controllers.smoothing import RuckigSmoother
 from gvhc.controllers.velocity_command import VelocityCommand
 from gvhc.runtime.errors import ConfigError
-from gvhc.runtime.observations import ObsContext, ObservationBuilder, quat_yaw, yaw_rotate
+from gvhc.runtime.observations import ObsContext, ObservationBuilder
+from gvhc.runtime.spatial import quat_yaw, yaw_rotate
 from gvhc.runtime.onnx_policy import OnnxPolicy
 from gvhc.runtime.policy_config import PolicyConfig
 from gvhc.runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo

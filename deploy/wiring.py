@@ -369,7 +369,7 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
         if opts.live is not None:
             import sys
 
-            from gvhc.runtime.log_writer import Layout
+            from gvhc.runtime.log_schema import Layout
             from gvhc.replay.live_feed import LiveFeed
             from gvhc.replay.live_view import parse_endpoint
 

@@ -154,7 +154,9 @@ class Safety(Protocol):
     def filter(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Decision:
         ...
 
-    def fault(self, state: RobotState, cmd: JointCommand, error: BaseException) -> Decision:
+    def fault(self, state: RobotState, cmd: JointCommand, error: BaseException, source: str = "controller"
+              ) -> Decision:
+        """``source`` ("controller" or "safety") raised: ``cmd`` becomes damping and the machine must damp."""
         ...
 
     def damp_into(self, state: RobotState | None, out: JointCommand) -> None:

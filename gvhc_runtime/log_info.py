@@ -14,7 +14,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 
 from gvhc.runtime.errors import LogFormatError
 from gvhc.runtime.log_reader import MCAP_MAGIC, ChunkMessages, RecordStream, decode_messages
-from gvhc.runtime.log_writer import RESERVED_METADATA
+from gvhc.runtime.log_schema import RESERVED_METADATA
 
 
 @dataclass

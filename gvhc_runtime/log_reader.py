@@ -35,60 +35,10 @@ from mcap.records import (
 )  # fmt: skip
 
 from gvhc.runtime.errors import LogFormatError
-from gvhc.runtime.log_writer import RESERVED_METADATA
+from gvhc.runtime.log_schema import FIELDS, NAN_WHEN_ABSENT, OPTIONAL_FIELDS, RESERVED_METADATA, TOPICS
 from gvhc.runtime.records import REMOTE_BYTES
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-# topic -> LogData attribute
-TOPICS = {
-    "/state": "state",
-    "/command": "command",
-    "/policy": "policy",
-    "/timing": "timing",
-    "/mode": "mode",
-    "/ground_truth": "ground_truth",
-}
-
-# attribute -> field -> (dtype, width): width None = scalar, int, or a "gvhc_log" metadata key.
-# Used for dtypes and to give empty channels arrays of the right shape, e.g. policy["obs"] (0, n_obs).
-FIELDS: dict[str, dict[str, tuple[Any, int | str | None]]] = {
-    "state": {
-        "t": (np.float64, None), "tick": (np.int64, None), "q": (np.float64, "n_motor"),
-        "dq": (np.float64, "n_motor"), "tau_est": (np.float64, "n_motor"), "quat_wxyz": (np.float64, 4),
-        "gyro": (np.float64, 3), "acc": (np.float64, 3), "remote": (np.uint8, REMOTE_BYTES),
-        "base_height_m": (np.float64, None),
-    },
-    "command": {
-        "t": (np.float64, None), "tick": (np.int64, None), "q": (np.float64, "n_motor"),
-        "dq": (np.float64, "n_motor"), "tau": (np.float64, "n_motor"), "kp": (np.float64, "n_motor"),
-        "kd": (np.float64, "n_motor"),
-    },
-    "policy": {
-        "t": (np.float64, None), "tick": (np.int64, None), "obs": (np.float64, "n_obs"),
-        "action": (np.float64, "n_action"),
-    },
-    "timing": {
-        "t": (np.float64, None), "tick": (np.int64, None), "lateness_s": (np.float64, None),
-        "compute_s": (np.float64, None), "overrun": (np.bool_, None),
-    },
-    "mode": {
-        "t": (np.float64, None), "tick": (np.int64, None), "mode": (np.int64, None),
-        "mode_name": (np.str_, None), "safety_level": (np.int64, None),
-    },
-    "ground_truth": {
-        "t": (np.float64, None), "tick": (np.int64, None), "pos_w": (np.float64, 3),
-        "quat_wxyz": (np.float64, 4), "lin_vel_b": (np.float64, 3),
-    },
-}  # fmt: skip
-# Present only on ticks where the bridge reported them: (dtype, width).
-OPTIONAL_FIELDS = {
-    "state": {"motor_temp": (np.float64, "n_motor"), "motor_fault": (np.int64, "n_motor")},
-    "policy": {"recurrent": (np.float64, "n_recurrent")},
-}
-# Always in LogData, NaN on ticks that did not have them (and in files written before they existed).
-NAN_WHEN_ABSENT = {"state": {"base_height_m"}}
-
 
 @dataclass
 class LogData:
@@ -703,6 +653,6 @@ def read_log(path: str | Path) -> LogData:
 
 
 __all__ = [
-    "FIELDS", "ChunkMessages", "LogData", "MCAP_MAGIC", "RecordStream", "TOPICS", "decode_messages",
+    "ChunkMessages", "LogData", "MCAP_MAGIC", "RecordStream", "decode_messages",
     "decode_protobuf", "proto_fields", "read_log",
 ]  # fmt: skip

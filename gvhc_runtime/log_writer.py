@@ -77,22 +77,20 @@ import tempfile
 import time
 import types
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO, NamedTuple
+from typing import Any, BinaryIO
 
 import numpy as np
 
 from gvhc.runtime.errors import LogFormatError
+from gvhc.runtime.log_schema import (CHANNEL_FLAGS, F_BASE, F_FAULT, F_HEIGHT, F_POLICY, F_RECURRENT, F_TEMP,
+                                     FORMAT_NAME, FORMAT_VERSION, PROTO_CHANNELS, REMOTE_ENCODING, REMOTE_F64,
+                                     RESERVED_METADATA, TICK_FIELD, Layout, ProtoField, proto_schema)
 from gvhc.runtime.records import REMOTE_BYTES, BasePose, JointCommand, Mode, RobotState
 
-FORMAT_NAME = "gvhc-log"
-FORMAT_VERSION = 2  # 1: every channel JSON (still read by log_reader); 2: per-tick channels protobuf
-RESERVED_METADATA = ("gvhc_log", "summary")
-REMOTE_ENCODING = "protobuf bytes: the 40 LowState wireless_remote bytes"
-PROTO_PACKAGE = "gvhc.log"
 
+_CHECKED = 32  # not a column bit (log_schema's F_*): "the mandatory arrays have been checked" in _validated
 RING_CHUNKS = 32  # slots in the shared ring: 3200 ticks (6.4 s at 500 Hz) of slack for disk stalls
 MCAP_CHUNK_S = 0.5  # close an MCAP chunk after this much log time or wall time ...
 MCAP_CHUNK_BYTES = 4 << 20  # ... or this many uncompressed message bytes: bounds what a kill can lose
@@ -102,140 +100,9 @@ MCAP_ZSTD_LEVEL = 1
 _PIPE_BYTES = 1 << 20  # ask for a 1 MiB stdin pipe so bursts of events never block the loop
 _CHILD_EXIT_TIMEOUT_S = 120.0  # close() waits this long for the child to drain the ring
 
-# Scalar columns at the start of every row, in this order.
-SCALARS = (
-    "t", "tick", "mode", "lateness_s", "compute_s", "overrun", "safety_level", "flags", "base_height_m"
-)  # fmt: skip
-# Bits of the "flags" column: which optional inputs were given on that tick.
-F_POLICY, F_BASE, F_TEMP, F_FAULT, F_HEIGHT = 1, 2, 4, 8, 16
-_CHECKED = 32  # not a column bit: "the mandatory arrays have been checked" in McapLogWriter._validated
-F_RECURRENT = 64
-_REMOTE_F64 = REMOTE_BYTES // 8  # the 40 remote bytes ride in 5 float64 columns, bit for bit
 
 _FRAME = struct.Struct("<cI")
 _SLOT = struct.Struct("<II")
-
-
-@dataclass(frozen=True)
-class Layout:
-    """Column layout of one tick row (float64), shared by the parent and the child.
-
-    ``cols[name]`` is a slice into the row; array fields are in the order ``np.concatenate`` fills them.
-    """
-
-    n_motor: int
-    n_obs: int
-    n_action: int
-    n_recurrent: int = 0  # floats of the policy's recurrent state (0: none, or not logged)
-
-    @property
-    def arrays(self) -> tuple[tuple[str, int], ...]:
-        """(column name, width) of the array part of the row, after ``SCALARS``."""
-        n = self.n_motor
-        return (
-            ("q", n), ("dq", n), ("tau_est", n), ("quat_wxyz", 4), ("gyro", 3), ("acc", 3),
-            ("remote", _REMOTE_F64), ("motor_temp", n), ("motor_fault", n),
-            ("cmd_q", n), ("cmd_dq", n), ("cmd_tau", n), ("cmd_kp", n), ("cmd_kd", n),
-            ("obs", self.n_obs), ("action", self.n_action),
-            ("base_pos_w", 3), ("base_quat_wxyz", 4), ("base_lin_vel_b", 3),
-            ("recurrent", self.n_recurrent),
-        )  # fmt: skip
-
-    @property
-    def cols(self) -> dict[str, slice]:
-        out = {name: slice(i, i + 1) for i, name in enumerate(SCALARS)}
-        at = len(SCALARS)
-        for name, width in self.arrays:
-            out[name] = slice(at, at + width)
-            at += width
-        return out
-
-    @property
-    def width(self) -> int:
-        return len(SCALARS) + sum(w for _, w in self.arrays)
-
-
-class ProtoField(NamedTuple):
-    """One field of a per-tick protobuf message (``PROTO_CHANNELS``)."""
-
-    number: int
-    name: str
-    type: str  # protobuf scalar type: "double", "uint64", "int32", "bool", "string", "bytes", "sfixed64"
-    repeated: bool = False  # packed repeated (proto3 default)
-    optional: bool = False  # proto3 ``optional``: has presence, written only on ticks that have it
-    column: str = ""  # the ``Layout`` column it is encoded from; "" = a per-row value (tick, /mode ints)
-    flag: int = 0  # written only on ticks whose row has this F_* bit
-
-
-def _vec(number: int, name: str, column: str, flag: int = 0) -> ProtoField:
-    return ProtoField(number, name, "double", repeated=True, column=column, flag=flag)
-
-
-_T = ProtoField(1, "t", "double", column="t")
-_TICK = ProtoField(2, "tick", "uint64")
-
-# topic -> (message name in PROTO_PACKAGE, fields). Field numbers are the file format: never reuse one.
-PROTO_CHANNELS: dict[str, tuple[str, tuple[ProtoField, ...]]] = {
-    "/state": ("State", (
-        _T, _TICK, _vec(3, "q", "q"), _vec(4, "dq", "dq"), _vec(5, "tau_est", "tau_est"),
-        _vec(6, "quat_wxyz", "quat_wxyz"), _vec(7, "gyro", "gyro"), _vec(8, "acc", "acc"),
-        ProtoField(9, "remote", "bytes", column="remote"),
-        _vec(10, "motor_temp", "motor_temp", F_TEMP),
-        ProtoField(11, "motor_fault", "sfixed64", repeated=True, column="motor_fault", flag=F_FAULT),
-        ProtoField(12, "base_height_m", "double", optional=True, column="base_height_m", flag=F_HEIGHT),
-    )),
-    "/command": ("Command", (
-        _T, _TICK, _vec(3, "q", "cmd_q"), _vec(4, "dq", "cmd_dq"), _vec(5, "tau", "cmd_tau"),
-        _vec(6, "kp", "cmd_kp"), _vec(7, "kd", "cmd_kd"),
-    )),
-    "/policy": ("Policy", (_T, _TICK, _vec(3, "obs", "obs"), _vec(4, "action", "action"),
-                           _vec(5, "recurrent", "recurrent", F_RECURRENT))),
-    "/timing": ("Timing", (
-        _T, _TICK, ProtoField(3, "lateness_s", "double", column="lateness_s"),
-        ProtoField(4, "compute_s", "double", column="compute_s"),
-        ProtoField(5, "overrun", "bool", column="overrun"),
-    )),
-    "/mode": ("Mode", (
-        _T, _TICK, ProtoField(3, "mode", "int32"), ProtoField(4, "mode_name", "string"),
-        ProtoField(5, "safety_level", "int32"),
-    )),
-    "/ground_truth": ("GroundTruth", (
-        _T, _TICK, _vec(3, "pos_w", "base_pos_w"), _vec(4, "quat_wxyz", "base_quat_wxyz"),
-        _vec(5, "lin_vel_b", "base_lin_vel_b"),
-    )),
-}  # fmt: skip
-# Channels written only on ticks whose row has this F_* bit (the others: every tick).
-CHANNEL_FLAGS = {"/policy": F_POLICY, "/ground_truth": F_BASE}
-
-
-def proto_schema(topic: str) -> tuple[str, bytes]:
-    """(full message name, serialized FileDescriptorSet) of a per-tick channel: the MCAP schema."""
-    from google.protobuf import descriptor_pb2 as pb
-
-    name, fields = PROTO_CHANNELS[topic]
-    fdp = pb.FieldDescriptorProto
-    types = {"double": fdp.TYPE_DOUBLE, "uint64": fdp.TYPE_UINT64, "int32": fdp.TYPE_INT32,
-             "bool": fdp.TYPE_BOOL, "string": fdp.TYPE_STRING, "bytes": fdp.TYPE_BYTES,
-             "sfixed64": fdp.TYPE_SFIXED64}  # fmt: skip
-    file = pb.FileDescriptorProto(
-        name=f"{PROTO_PACKAGE.replace('.', '/')}/{name.lower()}.proto", package=PROTO_PACKAGE, syntax="proto3"
-    )
-    msg = file.message_type.add(name=name)
-    for f in fields:
-        field = msg.field.add(
-            name=f.name, number=f.number, type=types[f.type], json_name=_camel(f.name),
-            label=fdp.LABEL_REPEATED if f.repeated else fdp.LABEL_OPTIONAL,
-        )  # fmt: skip
-        if f.optional:  # proto3 `optional`: a synthetic oneof named "_<field>", after any real ones
-            field.proto3_optional = True
-            field.oneof_index = len(msg.oneof_decl)
-            msg.oneof_decl.add(name=f"_{f.name}")
-    return f"{PROTO_PACKAGE}.{name}", pb.FileDescriptorSet(file=[file]).SerializeToString()
-
-
-def _camel(name: str) -> str:
-    head, *rest = name.split("_")
-    return head + "".join(w.capitalize() for w in rest)
 
 
 def uvarint(value: int) -> bytes:
@@ -404,7 +271,7 @@ class McapLogWriter:
         self._nan_action = np.full(layout.n_action, nan)
         self._nan_recurrent = np.full(layout.n_recurrent, nan)
         self._nan_base = BasePose(np.full(3, nan), np.full(4, nan), np.full(3, nan))
-        self._remote_pad = np.zeros(_REMOTE_F64)
+        self._remote_pad = np.zeros(REMOTE_F64)
         self._send(b"H", to_json({"metadata": meta}).encode())
 
     # ------------------------------------------------------------------ hot path
@@ -693,7 +560,7 @@ _MODE_NAMES = {m.value: m.name for m in Mode}
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # MCAP message record: opcode, length, channel, sequence, 2 times
 _OP_MESSAGE = 0x05
 _MSG_FIXED = _MSG_HEAD.size - 9  # record length = this + len(data)
-_TICK_KEY = bytes([_TICK.number << 3])  # varint field
+_TICK_KEY = bytes([TICK_FIELD.number << 3])  # varint field
 
 
 def _json_schema(fields: dict[str, Any], title: str) -> bytes:

@@ -8,7 +8,6 @@ into damping, and the reason goes into the log.
 from __future__ import annotations
 
 import gc
-import math
 import resource
 import sys
 import time
@@ -18,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from gvhc.runtime.contracts import Bridge, Machine, Operator, Safety, TickLog, Verdict
+from gvhc.runtime.spatial import tilt_angle
 from gvhc.runtime.records import NO_STEP_INFO, BasePose, JointCommand, Mode, RobotState, StepInfo
 
 
@@ -109,11 +109,6 @@ def _pct_us(a: np.ndarray, q: float) -> float | None:
     return float(np.percentile(a, q) * 1e6) if a.size else None
 
 
-def _tilt(quat_wxyz: np.ndarray) -> float:
-    w, x, y, z = quat_wxyz.tolist()
-    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
-
-
 class Runtime:
     """The fixed-rate loop over one bridge. It owns the one ``JointCommand`` every tick is written into:
     the mode machine's controller fills it, the safety gate corrects it in place, the bridge sends it
@@ -180,7 +175,10 @@ class Runtime:
         the last one repeated)."""
         m = self.machine
         cmd = self._buffer(state.n)
-        checked = self.safety.check_state(state, found, fresh)
+        try:
+            checked = self.safety.check_state(state, found, fresh)
+        except Exception as e:  # a check that cannot judge the state is a doubt: damping, and why
+            checked = self.safety.fault(state, cmd, e, source="safety")
         if checked.force is not None:
             self._force(checked.force, checked.reason, state.t)
         for op in self.operators:
@@ -192,7 +190,10 @@ class Runtime:
             faulted = self.safety.fault(state, cmd, e)
             self._force(faulted.force, faulted.reason, state.t)  # type: ignore[arg-type]
             checked = _Merged(checked, faulted)
-        filtered = self.safety.filter(state, cmd, m.mode)
+        try:
+            filtered = self.safety.filter(state, cmd, m.mode)
+        except Exception as e:  # a rule that fails (a model rule's library, say) passes nothing: damping
+            filtered = self.safety.fault(state, cmd, e, source="safety")
         if filtered.force is not None:
             self._force(filtered.force, filtered.reason, state.t)
         self.bridge.write(cmd)
@@ -355,10 +356,10 @@ class Runtime:
         st.mode[i] = int(self.machine.mode)
         if gt is not None:
             st.base_z[i] = gt.pos_w[2]
-            st.tilt[i] = _tilt(gt.quat_wxyz)
+            st.tilt[i] = tilt_angle(gt.quat_wxyz)
             st.fwd_speed[i] = gt.lin_vel_b[0]
         else:
-            st.tilt[i] = _tilt(state.quat_wxyz)
+            st.tilt[i] = tilt_angle(state.quat_wxyz)
         st.ticks = i + 1
 
     def _run_monitors(self, t: float) -> None:

@@ -15,22 +15,7 @@ import numpy as np
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.policy_config import ObsTerm, PolicyConfig
 from gvhc.runtime.records import RobotState
-
-
-def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:
-    """Unit gravity direction (world -z) in the body frame: (..., 4) wxyz body orientation -> (..., 3)."""
-    w, x, y, z = (quat_wxyz[..., i] for i in range(4))
-    return np.stack([2.0 * (w * y - x * z), -2.0 * (w * x + y * z), -(w * w - x * x - y * y + z * z)], axis=-1)
-
-
-def quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
-    """(..., 4) unit wxyz -> (..., 3, 3) rotation matrices (body -> world)."""
-    w, x, y, z = (quat_wxyz[..., i] for i in range(4))
-    return np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], axis=-1).reshape(*quat_wxyz.shape[:-1], 3, 3)
+from gvhc.runtime.spatial import projected_gravity, quat_to_matrix, quat_yaw, yaw_rotate
 
 
 def anchor_ori_b(quat_robot_wxyz: np.ndarray, quat_ref_wxyz: np.ndarray) -> np.ndarray:
@@ -38,20 +23,6 @@ def anchor_ori_b(quat_robot_wxyz: np.ndarray, quat_ref_wxyz: np.ndarray) -> np.n
     the first two columns of R_robot^T R_ref, row by row. (..., 4), (..., 4) -> (..., 6)."""
     r = np.swapaxes(quat_to_matrix(quat_robot_wxyz), -1, -2) @ quat_to_matrix(quat_ref_wxyz)
     return r[..., :, :2].reshape(*r.shape[:-2], 6)
-
-
-def quat_yaw(quat_wxyz: np.ndarray) -> np.ndarray:
-    """(..., 4) wxyz -> (...,) heading [rad]: the angle of the body x axis projected on the world xy plane."""
-    w, x, y, z = (quat_wxyz[..., i] for i in range(4))
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def yaw_rotate(quat_wxyz: np.ndarray, yaw: np.ndarray | float) -> np.ndarray:
-    """Rz(yaw) * q: orientations (..., 4) wxyz turned about world z by yaw [rad]."""
-    h = 0.5 * np.asarray(yaw, dtype=np.float64)
-    c, s = np.cos(h), np.sin(h)
-    w, x, y, z = (quat_wxyz[..., i] for i in range(4))
-    return np.stack([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w], axis=-1)
 
 
 def gait_phase(t: float, period: float) -> np.ndarray:

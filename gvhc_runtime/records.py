@@ -121,12 +121,11 @@ class JointCommand:
 
     @classmethod
     def damping(cls, q_now: np.ndarray, kd: np.ndarray) -> JointCommand:
-        """DAMP: no stiffness, only viscous damping towards zero velocity."""
-        data = np.zeros((5, q_now.shape[0]))
-        # q is irrelevant at kp 0 but must be finite: 0 * NaN is NaN in a motor driver too
-        np.copyto(data[0], np.nan_to_num(q_now, nan=0.0, posinf=0.0, neginf=0.0))
-        data[4] = kd
-        return cls.from_packed(data)
+        """A new DAMP command (no stiffness, only viscous damping towards zero velocity): ``set_damping``
+        with no limits on q."""
+        out = cls.zero_torque(q_now.shape[0])
+        out.set_damping(q_now, kd, -np.inf, np.inf)
+        return out
 
     def assign(self, other: JointCommand) -> None:
         """Overwrite this command's values with other's (in place: whoever holds this object sees them)."""

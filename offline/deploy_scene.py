@@ -28,7 +28,7 @@ class DeploySceneError(GvhcError, ValueError):
 
 def reference_start(reference: Path, body: str = "pelvis") -> tuple[np.ndarray, float]:
     """((3,) pelvis position [m], heading [rad]) at the reference's first frame."""
-    from gvhc.controllers.path_follow import yaw_of
+    from gvhc.runtime.spatial import quat_yaw
 
     if not reference.is_file():
         raise DeploySceneError(f"{reference}: missing (run gvhc estimate-motion)")
@@ -37,7 +37,7 @@ def reference_start(reference: Path, body: str = "pelvis") -> tuple[np.ndarray, 
     if body not in names:
         raise DeploySceneError(f"{reference}: no body {body!r} in body_names")
     b = names.index(body)
-    return np.asarray(z["body_pos_w"][0, b], dtype=np.float64), float(yaw_of(z["body_quat_w"][0, b]))
+    return np.asarray(z["body_pos_w"][0, b], dtype=np.float64), float(quat_yaw(z["body_quat_w"][0, b]))
 
 
 def write_deploy_scene(run_dir: Path, robot: str = "g1_29dof", res_m: float = 0.02) -> Path:

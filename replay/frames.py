@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gvhc.runtime.log_reader import LogData
-from gvhc.runtime.log_writer import F_BASE, F_HEIGHT, F_POLICY, Layout
+from gvhc.runtime.log_schema import F_BASE, F_HEIGHT, F_POLICY, Layout
 from gvhc.runtime.records import Mode
 
 
@@ -78,7 +78,7 @@ def frame_from_log(log: LogData, i: int, policy_row: int | None = None) -> Frame
 
 
 def frame_from_row(layout: Layout, row: np.ndarray) -> Frame:
-    """A tick row of the log writer's layout (``gvhc_runtime.log_writer.Layout``) as a Frame (copies)."""
+    """A tick row of the log writer's layout (``gvhc.runtime.log_schema.Layout``) as a Frame (copies)."""
     c = layout.cols
     flags = int(row[c["flags"].start]) if math.isfinite(row[c["flags"].start]) else 0
 

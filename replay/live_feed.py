@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from gvhc.runtime.errors import ConfigError, GvhcError
-from gvhc.runtime.log_writer import F_BASE, F_HEIGHT, Layout, to_json
+from gvhc.runtime.log_schema import F_BASE, F_HEIGHT, Layout
+from gvhc.runtime.log_writer import to_json
 from gvhc.runtime.records import BasePose, JointCommand, RobotState
 
 PUBLISH_HZ = 50.0  # ticks handed to the mailbox per second of run time
@@ -138,7 +139,7 @@ class LiveFeed:
         if self._k < self._every:
             return
         self._k = 0
-        # the writer's row layout (log_writer.Layout) and flag bits: a pose from the simulator, a height
+        # the writer's row layout (log_schema.Layout) and flag bits: a pose from the simulator, a height
         flags = 0 if base is None else F_BASE
         b = (base.pos_w, base.quat_wxyz, base.lin_vel_b) if base is not None else (self._no_base,)
         height = state.base_height_m

@@ -21,8 +21,10 @@ from typing import Any
 import numpy as np
 
 from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.log_schema import PROTO_CHANNELS
 from gvhc.runtime.log_writer import to_json
 from gvhc.runtime.robot_config import RobotConfig
+from gvhc.runtime.spatial import quat_to_matrix
 from gvhc.replay.frames import Frame
 from gvhc.replay.kinematics import BodyPoses
 
@@ -33,17 +35,15 @@ SCENE_EVERY_S = 5.0  # the robot's shapes are re-sent this often (and to every n
 ROBOT_RGBA = (0.55, 0.6, 0.68, 1.0)
 
 _NUM, _VEC = {"type": "number"}, {"type": "array", "items": {"type": "number"}}
-# topic -> JSON schema properties; the log's protobuf fields of the same names (gvhc_runtime.log_writer)
+# topic -> JSON schema properties: the log's per-tick channels (log_schema.PROTO_CHANNELS) with their field
+# names, less what a viewer of the tick stream does not plot (the remote's bytes, arrays that only some
+# ticks carry), plus the events
+_JSON_TYPES = {"bool": {"type": "boolean"}, "string": {"type": "string"}}
 JSON_CHANNELS: dict[str, dict[str, Any]] = {
-    "/state": {"t": _NUM, "tick": _NUM, "q": _VEC, "dq": _VEC, "tau_est": _VEC, "quat_wxyz": _VEC,
-               "gyro": _VEC, "acc": _VEC, "base_height_m": _NUM},
-    "/command": {"t": _NUM, "tick": _NUM, "q": _VEC, "dq": _VEC, "tau": _VEC, "kp": _VEC, "kd": _VEC},
-    "/timing": {"t": _NUM, "tick": _NUM, "lateness_s": _NUM, "compute_s": _NUM, "overrun": {"type": "boolean"}},
-    "/mode": {"t": _NUM, "tick": _NUM, "mode": _NUM, "mode_name": {"type": "string"}, "safety_level": _NUM},
-    "/policy": {"t": _NUM, "tick": _NUM, "obs": _VEC, "action": _VEC},
-    "/ground_truth": {"t": _NUM, "tick": _NUM, "pos_w": _VEC, "quat_wxyz": _VEC, "lin_vel_b": _VEC},
-    "/events": {"t": _NUM, "kind": {"type": "string"}, "data": {"type": "object"}},
-}  # fmt: skip
+    topic: {f.name: _VEC if f.repeated else _JSON_TYPES.get(f.type, _NUM) for f in fields
+            if f.type != "bytes" and not (f.flag and not f.optional)}
+    for topic, (_, fields) in PROTO_CHANNELS.items()
+} | {"/events": {"t": _NUM, "kind": {"type": "string"}, "data": {"type": "object"}}}
 
 
 def parse_endpoint(text: str, where: str = "--live") -> tuple[str, int]:
@@ -189,7 +189,7 @@ class LiveView:
         by_body: dict[str, tuple[list, list]] = {name: ([], []) for name in self._bodies.names}
         for s in self._bodies.shapes():
             cylinders, spheres = by_body[s.body]
-            R = _rotation(s.quat_wxyz)
+            R = quat_to_matrix(s.quat_wxyz)
             d = 2.0 * s.radius
             for end in ((-1.0, 1.0) if s.kind == "capsule" else (0.0,)):
                 c = s.pos + R[:, 2] * (end * s.half_length)
@@ -211,11 +211,3 @@ class LiveView:
         self._server.stop()
 
 
-def _rotation(q_wxyz: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation matrix of a unit wxyz quaternion."""
-    w, x, y, z = q_wxyz
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip

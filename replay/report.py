@@ -20,7 +20,8 @@ from gvhc.runtime.log_reader import LogData, read_log
 from gvhc.runtime.records import Mode
 from gvhc.replay import plots
 from gvhc.replay.foxglove_layout import layout_json
-from gvhc.replay.run_meta import RunMeta, run_meta, tilt_rad
+from gvhc.replay.run_meta import RunMeta, run_meta
+from gvhc.runtime.spatial import tilt
 
 _CSS = """
 body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;margin:24px;color:#222;max-width:1500px}
@@ -267,7 +268,7 @@ def _base(log: LogData, meta: RunMeta, t_abs0: float, n: int, t: np.ndarray, add
         label, quat = "pelvis height, the robot's estimate [m]", log.state["quat_wxyz"][:n]
     sc = meta.robot.safety if meta.robot else None
     add("Base height and tilt", plots.base_height_tilt(
-        t, height, tilt_rad(quat), sc.min_base_height_m if sc else 0.35, sc.max_tilt_rad if sc else 1.0, label),
+        t, height, tilt(quat), sc.min_base_height_m if sc else 0.35, sc.max_tilt_rad if sc else 1.0, label),
         "" if height is not None else "The log has no pelvis height (no ground truth, no estimate): tilt only, "
         "from the IMU.")
 

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from pydantic import ValidationError
 
 from gvhc.runtime.errors import LogFormatError
@@ -90,7 +89,3 @@ def run_meta(log: LogData, path: str | Path) -> RunMeta:
                    _json(log, path, "policy_onnx") or {})
 
 
-def tilt_rad(quat_wxyz: np.ndarray) -> np.ndarray:
-    """(T,) angle [rad] between the body z axis and the world z axis, for (T, 4) wxyz quaternions."""
-    x, y = quat_wxyz[:, 1], quat_wxyz[:, 2]
-    return np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))

@@ -18,26 +18,9 @@ import numpy as np
 from gvhc.runtime.contracts import Clock, SimBridge
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.records import BasePose, JointCommand, RobotState
+from gvhc.runtime.spatial import quat_from_rotvec, quat_mul
 
 TORSO_BODY = "torso_link"
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of two wxyz quaternions."""
-    aw, ax, ay, az = a.tolist()  # plain floats: numpy scalar arithmetic costs ~10x more per tick
-    bw, bx, by, bz = b.tolist()
-    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
-
-
-def quat_from_rotvec(r: np.ndarray) -> np.ndarray:
-    """wxyz quaternion of the rotation vector r (3,) [rad]."""
-    x, y, z = r.tolist()
-    angle = math.sqrt(x * x + y * y + z * z)
-    if angle < 1e-12:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    k = math.sin(0.5 * angle) / angle
-    return np.array([math.cos(0.5 * angle), k * x, k * y, k * z])
 
 
 def apply_model_factors(bridge, values: dict) -> None:

@@ -112,7 +112,7 @@ class Recorder:
     """The loop's TickLog: per-tick arrays (true state from the simulator) and the safety and mode events."""
 
     def __init__(self, sim, robot, n: int, script, strength: float, *, fall_tilt: float, fall_height: float) -> None:
-        from gvhc.safety.state_rules import tilt_angle
+        from gvhc.runtime.spatial import tilt_angle
 
         self._tilt_fn = tilt_angle
         self.sim = sim
@@ -265,7 +265,8 @@ class _ScenarioSeams:
     def bridge(self, parts):
         from gvhc.bridges.faults import FaultyBridge, StateDropout
         from gvhc.robustness import terrain
-        from gvhc.robustness.perturb import PerturbedBridge, SensorNoise, apply_model_factors, quat_from_rotvec
+        from gvhc.robustness.perturb import PerturbedBridge, SensorNoise, apply_model_factors
+        from gvhc.runtime.spatial import quat_from_rotvec
 
         spec, sc, v = self.spec, self.sc, self.sc.values
         sim = parts.bridge

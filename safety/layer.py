@@ -102,12 +102,14 @@ class SafetyLayer:
                 out.append(v)
         return decide(tuple(out))
 
-    def fault(self, state: RobotState, cmd: JointCommand, error: BaseException) -> Decision:
-        """A controller raised: ``cmd`` becomes damping (in place) and the machine must damp."""
+    def fault(self, state: RobotState, cmd: JointCommand, error: BaseException, source: str = "controller"
+              ) -> Decision:
+        """A controller (or a safety check itself: ``source="safety"``) raised: ``cmd`` becomes damping (in
+        place) and the machine must damp. Code ``<source>_exception``."""
         self.damp_into(state, cmd)
         msg = f"{type(error).__name__}: {error}"
-        v = Verdict(Level.DAMP, "controller_exception", msg)
-        return Decision((v,), Mode.DAMP, f"controller exception: {msg}")
+        v = Verdict(Level.DAMP, f"{source}_exception", msg)
+        return Decision((v,), Mode.DAMP, f"{source} exception: {msg}")
 
     def filter(self, state: RobotState, cmd: JointCommand, mode: Mode = Mode.RUN) -> Decision:
         """Make ``cmd`` (in place) a command that may be sent; say what was changed and what to force."""

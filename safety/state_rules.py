@@ -12,19 +12,13 @@ import numpy as np
 
 from gvhc.runtime.records import RobotState
 from gvhc.runtime.robot_config import RobotConfig
+from gvhc.runtime.spatial import tilt_angle
 from gvhc.safety.verdict import Level, Verdict
 
 
 def all_finite(*arrays: np.ndarray) -> bool:
     """True when no element is NaN or inf. A sum propagates both, and costs one pass per array."""
     return math.isfinite(sum(float(a.sum()) for a in arrays))
-
-
-def tilt_angle(quat_wxyz: np.ndarray) -> float:
-    """Angle [rad] between the body z axis and the world vertical (quaternion need not be unit)."""
-    w, x, y, z = quat_wxyz.tolist()  # plain floats: numpy scalar arithmetic costs ~10x more here
-    n2 = max(w * w + x * x + y * y + z * z, 1e-12)
-    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y) / n2)))
 
 
 def joint_names(cfg: RobotConfig, mask: np.ndarray) -> tuple[str, ...]:

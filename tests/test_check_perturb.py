@@ -9,7 +9,8 @@ from gvhc.bridges.mujoco_bridge import MujocoBridge
 from gvhc.bridges.mujoco_model import SimOptions
 from gvhc.runtime.records import JointCommand
 from gvhc.robustness.commands import CommandScript, sequence
-from gvhc.robustness.perturb import PerturbedBridge, SensorNoise, apply_model_factors, quat_from_rotvec
+from gvhc.robustness.perturb import PerturbedBridge, SensorNoise, apply_model_factors
+from gvhc.runtime.spatial import quat_from_rotvec
 from gvhc.robustness.scenarios import FACTORS, select_factors
 from gvhc.controllers.velocity_command import VelocityCommand
 

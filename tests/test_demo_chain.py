@@ -124,7 +124,7 @@ def test_the_recovered_reference_loads_in_the_tracking_environment_at_its_start_
     import numpy as np
 
     from gvhc.bridges.scene_file import load_scene
-    from gvhc.runtime.observations import quat_yaw
+    from gvhc.runtime.spatial import quat_yaw
     from gvhc.offline.train.config import RandomizationConfig, TrainConfig
     from gvhc.offline.train.env import TrackingEnv
 

@@ -12,7 +12,7 @@ import pytest
 
 from gvhc.controllers.policy import PolicyController
 from gvhc.runtime.errors import ConfigError, PolicyError
-from gvhc.runtime.observations import quat_yaw, yaw_rotate
+from gvhc.runtime.spatial import quat_yaw, yaw_rotate
 from gvhc.runtime.onnx_policy import OnnxPolicy
 from gvhc.runtime.policy_config import METADATA_KEY, load_policy_config, policy_config_from_metadata
 from gvhc.runtime.records import JointCommand, RobotState

@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from gvhc.controllers.policy import PolicyController
-from gvhc.runtime.observations import projected_gravity
+from gvhc.runtime.spatial import projected_gravity
 from gvhc.runtime.onnx_policy import OnnxPolicy
 from gvhc.runtime.records import JointCommand, RobotState
 
@@ -80,3 +81,34 @@ def test_targets_are_default_plus_scaled_action_and_upper_body_held(g1_onnx, g1_
     np.testing.assert_allclose(cmd.q[12:], 0.0, atol=1e-12)
     np.testing.assert_allclose(cmd.kp[:12], [100, 100, 100, 150, 40, 40] * 2)
     np.testing.assert_allclose(cmd.kp[12:15], [300, 300, 300])
+
+
+def test_the_spatial_helpers_agree_with_scipy():
+    """gvhc.runtime.spatial writes its expressions out (bitwise stable runs); scipy's Rotation is the reference."""
+    from scipy.spatial.transform import Rotation
+
+    from gvhc.runtime import spatial
+
+    rng = np.random.default_rng(4)
+    a, b = Rotation.random(64, random_state=1), Rotation.random(64, random_state=2)
+    qa, qb = a.as_quat(scalar_first=True), b.as_quat(scalar_first=True)
+    np.testing.assert_allclose(spatial.quat_to_matrix(qa), a.as_matrix(), atol=1e-12)
+    prod = spatial.quat_mul(qa, qb)
+    np.testing.assert_allclose(np.abs(np.sum(prod * (a * b).as_quat(scalar_first=True), axis=1)), 1.0, atol=1e-12)
+    np.testing.assert_allclose(spatial.quat_mul(qa[0], qb[0]), prod[0], rtol=0, atol=0)  # the float path: same bits
+    np.testing.assert_allclose(spatial.quat_angle(qa, qb), (a.inv() * b).magnitude(), atol=1e-6)
+    v = rng.normal(size=(64, 3))
+    np.testing.assert_allclose(spatial.rotate(qa, v), a.apply(v), atol=1e-12)
+    np.testing.assert_allclose(spatial.projected_gravity(qa), a.inv().apply([0.0, 0.0, -1.0]), atol=1e-12)
+    body_z = a.apply([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(spatial.tilt(qa), np.arccos(np.clip(body_z[:, 2], -1, 1)), atol=1e-7)
+    assert spatial.tilt_angle(2.0 * qa[3]) == pytest.approx(float(spatial.tilt(qa[3])), abs=1e-9)  # not unit
+    yaw = a.as_euler("ZYX")[:, 0]
+    np.testing.assert_allclose(spatial.quat_yaw(qa), yaw, atol=1e-9)
+    turned = spatial.yaw_rotate(qa, 0.3)
+    np.testing.assert_allclose(Rotation.from_quat(turned, scalar_first=True).as_matrix(),
+                               (Rotation.from_euler("z", 0.3) * a).as_matrix(), atol=1e-12)
+    r = rng.normal(size=3) * 0.2
+    np.testing.assert_allclose(spatial.quat_from_rotvec(r), Rotation.from_rotvec(r).as_quat(scalar_first=True))
+    rpy = spatial.quat_to_rpy(*qa[5].tolist())
+    np.testing.assert_allclose(rpy, a[5].as_euler("ZYX")[::-1], atol=1e-9)

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from gvhc.controllers.path_follow import FollowConfig, FollowOperator, RootPath, clamp_command, distance_to_path, \
-    follow_command, load_root_path, path_from_samples, project, smooth, wrap, yaw_of  # fmt: skip
+    follow_command, load_root_path, path_from_samples, project, smooth, wrap  # fmt: skip
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.records import BasePose, Mode
+from gvhc.runtime.spatial import quat_yaw
 from gvhc.controllers.velocity_command import VelocityCommand
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,13 +60,13 @@ def arc_samples(radius: float = 2.0, speed: float = 0.45, duration: float = 8.0,
 
 def test_yaw_and_wrap():
     yaw = np.array([-3.0, -1.0, 0.0, 0.5, 3.0])
-    assert np.allclose(yaw_of(_quat_yaw(yaw)), yaw)
+    assert np.allclose(quat_yaw(_quat_yaw(yaw)), yaw)
     # a pitched pelvis keeps its heading
     pitch = np.array([math.cos(0.2), 0.0, math.sin(0.2), 0.0])
     q = np.array([math.cos(0.35), 0, 0, math.sin(0.35)])
     w1, v1, w2, v2 = q[0], q[1:], pitch[0], pitch[1:]
     qp = np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
-    assert yaw_of(qp) == pytest.approx(0.7)
+    assert quat_yaw(qp) == pytest.approx(0.7)
     assert wrap(3 * math.pi) == pytest.approx(-math.pi) and wrap(0.5) == pytest.approx(0.5)
 
 

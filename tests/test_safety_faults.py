@@ -9,7 +9,7 @@ from gvhc.bridges.faults import FaultyBridge, Push, StateDropout
 from gvhc.runtime.log_reader import read_log
 from gvhc.runtime.records import Mode
 from gvhc.deploy.wiring import RunOptions, build_run
-from gvhc.safety.state_rules import tilt_angle
+from gvhc.runtime.spatial import tilt_angle
 from tests.conftest import ROOT
 from tests.onnx_helpers import constant_policy
 
@@ -227,3 +227,40 @@ def test_a_policy_that_raises_mid_run_damps_and_leaves_a_readable_log(tmp_path):
     assert data.mode["mode_name"][-1] == "DAMP"
     assert np.all(data.policy["t"] < 3.0 - 1e-6)
     assert any("inference failed" in e["data"].get("reason", "") for e in data.events if e["kind"] == "mode")
+
+
+def test_a_safety_rule_that_raises_damps_and_the_loop_goes_on(tmp_path):
+    """A model rule's library failing mid-run (here: from 1 s on) passes no command: the tick sends damping,
+    the machine is forced to DAMP with the reason, and the loop keeps ticking to its end instead of dying."""
+    from gvhc.bridges.mujoco_bridge import MujocoBridge
+    from gvhc.bridges.mujoco_model import SimOptions
+    from gvhc.controllers.damping import DampingController, PassiveController
+    from gvhc.controllers.modes import ModeMachine, ScheduledOperator, parse_schedule
+    from gvhc.controllers.stand import StandController
+    from gvhc.runtime.loop import Runtime
+    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.safety.layer import SafetyLayer
+
+    class FailingRule:
+        def check(self, state, cmd, mode):
+            if state.t >= 1.0 - 1e-9:
+                raise RuntimeError("distance query failed")
+            return None
+
+    robot = load_robot_config("g1_29dof")
+    sim = MujocoBridge(robot, SimOptions())
+    m = robot.safety.soft_limit_margin_rad
+    damp = DampingController(np.array(robot.damping_kd), robot.q_lower + m, robot.q_upper - m)
+    kp, kd = robot.gain_arrays("stand")
+    machine = ModeMachine({Mode.PASSIVE: PassiveController(robot.n), Mode.DAMP: damp, Mode.ESTOP: damp,
+                           Mode.STAND: StandController(robot.q_default, kp, kd, robot.stand, 0.002)})
+    rec = Recorder()
+    rt = Runtime(sim, machine, SafetyLayer(robot, [FailingRule()]), operators=[ScheduledOperator(parse_schedule("stand@0"))],
+                 log=rec, fall_height_m=robot.safety.fall_height_m, fall_tilt_rad=robot.safety.max_tilt_rad)
+    rt.run(2.0)
+    t, kp_sent = np.array(rec.t), np.array(rec.kp)
+    assert rt.stats.ticks == 1000, "the loop ran to its end"
+    assert np.all(kp_sent[t < 1.0 - 1e-9].max(axis=1) > 0.0) and np.all(kp_sent[t >= 1.0 - 1e-9] == 0.0)
+    assert rt.machine.mode == Mode.DAMP and "safety_exception" in rec.codes()
+    assert rt.safety_forced is not None and "distance query failed" in rt.safety_forced
+    assert rt.summary()["ok"] is False

@@ -12,7 +12,8 @@ from hypothesis.extra.numpy import arrays
 from gvhc.runtime.records import JointCommand, Mode, RobotState
 from gvhc.runtime.robot_config import load_robot_config
 from gvhc.safety.layer import SafetyLayer
-from gvhc.safety.state_rules import Watchdog, tilt_angle
+from gvhc.runtime.spatial import tilt_angle
+from gvhc.safety.state_rules import Watchdog
 from gvhc.safety.verdict import Level
 from tests.safety_helpers import filtered
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from gvhc.runtime.records import Mode
 from gvhc.deploy.wiring import RunOptions, build_run
-from gvhc.safety.state_rules import tilt_angle
+from gvhc.runtime.spatial import tilt_angle
 
 
 class _Recorder:

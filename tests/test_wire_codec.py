@@ -26,6 +26,7 @@ from gvhc.bridges.crc import crc32_words_table
 from gvhc.bridges.sim_messages import GroundTruth_, ground_truth_from_cdr, ground_truth_to_cdr
 from gvhc.runtime.errors import BridgeError, ConfigError
 from gvhc.runtime.records import BasePose, JointCommand, RobotState
+from gvhc.runtime.spatial import quat_to_rpy
 
 FAST = settings(max_examples=40, deadline=None)
 N35 = 35
@@ -70,7 +71,7 @@ def expected_temp(x: float) -> int:
 def expected_lowstate(s: RobotState, mm: int, mp: int, tick: int, version: tuple[int, int], imu_temp: int,
                       motor_mode: list[int]) -> hg.LowState_:
     n = s.n
-    rpy = hg.quat_to_rpy(*[float(v) for v in s.quat_wxyz])
+    rpy = quat_to_rpy(*[float(v) for v in s.quat_wxyz])
     imu = [*map(f32, s.quat_wxyz), *map(f32, s.gyro), *map(f32, s.acc), *map(f32, rpy)]
     motors = []
     for i in range(N35):

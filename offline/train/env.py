@@ -15,7 +15,8 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from gvhc.runtime.observations import anchor_ori_b, quat_to_matrix, yaw_rotate
+from gvhc.runtime.observations import anchor_ori_b
+from gvhc.runtime.spatial import quat_conj, quat_mul, quat_to_matrix, yaw_rotate
 from gvhc.runtime.policy_config import PolicyConfig
 from gvhc.runtime.robot_config import load_robot_config
 from gvhc.offline.train.config import TrainConfig
@@ -23,7 +24,7 @@ from gvhc.offline.train.gains import tracking_drive
 from gvhc.offline.train.motion import MotionData, load_motion
 from gvhc.offline.train.policy_spec import policy_config_for
 from gvhc.offline.train.sim_pool import SimPool
-from gvhc.offline.train.tracking import Frame, privileged, quat_conj, quat_mul, rewards, terminated
+from gvhc.offline.train.tracking import Frame, privileged, rewards, terminated
 
 
 def angular_velocity_fd(q_prev: np.ndarray, q_now: np.ndarray, dt: float) -> np.ndarray:

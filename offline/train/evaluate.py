@@ -16,7 +16,7 @@ import numpy as np
 
 from gvhc.runtime.errors import GvhcError
 from gvhc.runtime.log_reader import read_log
-from gvhc.runtime.observations import quat_yaw
+from gvhc.runtime.spatial import quat_yaw
 from gvhc.runtime.onnx_policy import OnnxPolicy
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -11,31 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gvhc.runtime.observations import projected_gravity, quat_to_matrix, quat_yaw, yaw_rotate
+from gvhc.runtime.spatial import (projected_gravity, quat_angle, quat_conj, quat_mul, quat_to_matrix, quat_yaw, rotate,
+                                  yaw_rotate)
 from gvhc.offline.train.config import RewardConfig, TerminationConfig
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b, (..., 4) wxyz."""
-    aw, ax, ay, az = (a[..., i] for i in range(4))
-    bw, bx, by, bz = (b[..., i] for i in range(4))
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
-
-
-def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(...,) rotation angle [rad] between orientations a and b."""
-    d = np.abs(np.sum(a * b, axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
-
-
-def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors v (..., 3) by q (..., 4)."""
-    return np.einsum("...ij,...j->...i", quat_to_matrix(q), v)
 
 
 @dataclass(frozen=True)
