@@ -144,9 +144,9 @@ def _wire_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_sim_server(a: argparse.Namespace) -> int:
     from gvhc.bridges.transport import open_transport
-    from gvhc.bridges.mujoco_model import SimOptions
+    from gvhc.robot.mujoco_model import SimOptions
     from gvhc.bridges.virtual_g1 import ScriptedRemote, parse_gantry, parse_remote_script, serve
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.config import load_robot_config
 
     robot = load_robot_config(a.robot)
     remote = ScriptedRemote(parse_remote_script(a.remote))
@@ -346,8 +346,8 @@ def cmd_report(a: argparse.Namespace) -> int:
 
 
 def cmd_assets_fetch(a: argparse.Namespace) -> int:
-    from gvhc.runtime.assets import fetch_mjcf
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.assets import fetch_mjcf
+    from gvhc.robot.config import load_robot_config
 
     for name in a.robot:
         path = fetch_mjcf(load_robot_config(name).mjcf)

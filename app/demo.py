@@ -338,9 +338,9 @@ def deploy(d: Demo) -> dict:
 
 def deployment_result(d: Demo, pl: Plan, scene: Path) -> dict:
     """The runtime's summary, the virtual G1's counters, and what the log says about modes and falls."""
-    from gvhc.bridges.scene_file import load_scene
+    from gvhc.robot.scene_file import load_scene
     from gvhc.runtime.log_reader import read_log
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.config import load_robot_config
 
     summary = json.loads((d.out / "run_summary.json").read_text())
     vg = _status(d.out / "virtual_g1.json") or {}

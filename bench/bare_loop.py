@@ -13,8 +13,8 @@ import mujoco
 import numpy as np
 import onnxruntime as ort
 
-from gvhc.bridges.mujoco_model import SimOptions, build_model, standing_height
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.mujoco_model import SimOptions, build_model, standing_height
+from gvhc.robot.config import load_robot_config
 
 
 def bare_walk(policy_path: Path, seconds: float = 20.0) -> dict:

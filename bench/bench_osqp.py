@@ -33,9 +33,9 @@ import time
 import numpy as np
 
 from gvhc.runtime.records import JointCommand, Mode, RobotState
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.config import load_robot_config
 from gvhc.safety.osqp_filter import OsqpFilter
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.pin_model import PinModel
 from gvhc.safety.verdict import Level
 
 DT = 0.002

@@ -17,8 +17,8 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
-from gvhc.runtime.robot_config import load_robot_config
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.config import load_robot_config
+from gvhc.robot.pin_model import PinModel
 from gvhc.safety.support import support_margin
 
 POOL = 64

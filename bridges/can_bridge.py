@@ -35,7 +35,7 @@ from gvhc.bridges import can_mit as mit
 from gvhc.runtime.clock import WallClock
 from gvhc.runtime.errors import BridgeError
 from gvhc.runtime.records import BasePose, JointCommand, RobotState
-from gvhc.runtime.robot_config import load_validated
+from gvhc.runtime.config_files import load_validated
 
 FAULT_NO_REPLY = 1 << 8  # above the motor's own 8-bit error code
 

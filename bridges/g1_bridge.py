@@ -18,7 +18,7 @@ from gvhc.runtime.clock import WallClock
 from gvhc.runtime.contracts import Clock
 from gvhc.runtime.errors import BridgeError
 from gvhc.runtime.records import BasePose, JointCommand, RobotState
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 
 
 class G1Bridge:

@@ -13,12 +13,12 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from gvhc.bridges.mujoco_model import SimOptions, build_model, standing_height
+from gvhc.robot.mujoco_model import SimOptions, build_model, standing_height
 from gvhc.runtime.clock import WallClock
 from gvhc.runtime.contracts import Clock
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.records import BasePose, JointCommand, RobotState
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 
 InitialPose = Literal["default", "zero"]
 _NO_REMOTE = bytes(40)
@@ -90,7 +90,7 @@ class MujocoBridge:
         self.lockstep = lockstep
         self._start = None
         if self.opts.scene is not None:
-            from gvhc.bridges.scene_file import load_scene
+            from gvhc.robot.scene_file import load_scene
 
             self._start = load_scene(self.opts.scene)
         self.reset(initial_pose)

@@ -45,7 +45,7 @@ import mujoco
 import numpy as np
 
 from gvhc.bridges.mujoco_bridge import MujocoBridge
-from gvhc.bridges.mujoco_model import SimOptions
+from gvhc.robot.mujoco_model import SimOptions
 from gvhc.bridges.remote import BUTTONS, RemoteState, encode_remote
 from gvhc.bridges.sim_messages import KEY_REMOTE, TOPIC_GROUND_TRUTH, GroundTruth_, ground_truth_to_cdr
 from gvhc.bridges.transport import Transport, ZenohTransport
@@ -54,7 +54,7 @@ from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCm
 from gvhc.runtime.clock import WallClock
 from gvhc.runtime.errors import BridgeError, ConfigError
 from gvhc.runtime.records import JointCommand
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 
 REMOTE_HEAD = b"\x55\x51"  # a connected remote's header bytes are never both zero
 PRESS_S = 0.2  # how long a scripted button is held

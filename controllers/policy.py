@@ -16,7 +16,7 @@ from gvhc.runtime.spatial import quat_yaw, yaw_rotate
 from gvhc.runtime.onnx_policy import OnnxPolicy
 from gvhc.runtime.policy_config import PolicyConfig
 from gvhc.runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 
 
 def decimation_for(policy_dt: float, tick_dt: float) -> int:
@@ -41,8 +41,7 @@ def stand_pose(robot: RobotConfig, cfg: PolicyConfig, first_frame_q: np.ndarray 
     q = robot.q_default.copy()
     ids = motor_ids(robot, cfg.joint_names, "policy joint_names")
     q[ids] = cfg.default_joint_pos if first_frame_q is None else first_frame_q
-    margin = robot.safety.soft_limit_margin_rad
-    return np.clip(q, robot.q_lower + margin, robot.q_upper - margin)
+    return np.clip(q, robot.q_soft_lower, robot.q_soft_upper)
 
 
 def policy_pose(robot: RobotConfig, cfg: PolicyConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -6,7 +6,7 @@ import numpy as np
 from ruckig import InputParameter, OutputParameter, Result, Ruckig
 
 from gvhc.runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
-from gvhc.runtime.robot_config import StandConfig
+from gvhc.robot.config import StandConfig
 
 
 class StandController:

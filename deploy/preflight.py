@@ -11,7 +11,7 @@ import time
 from dataclasses import dataclass, field
 
 from gvhc.runtime.errors import BridgeError
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 
 
 @dataclass(slots=True)

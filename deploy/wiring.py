@@ -25,7 +25,7 @@ from gvhc.runtime.loop import Runtime
 from gvhc.runtime.onnx_policy import OnnxPolicy
 from gvhc.runtime.policy_config import PolicyConfig, load_policy_config
 from gvhc.runtime.records import Mode
-from gvhc.runtime.robot_config import RobotConfig, load_robot_config
+from gvhc.robot.config import RobotConfig, load_robot_config
 
 
 @dataclass(slots=True)
@@ -41,7 +41,7 @@ class RunOptions:
     physics_dt: float = 0.002
     # the simulator's motor model; None: the one the policy's ONNX says it trained with, else explicit
     pd_model: str | None = None
-    scene: Path | None = None  # a scene file (bridges/scene_file.py), e.g. RUN_DIR/scene.xml
+    scene: Path | None = None  # a scene file (robot/scene_file.py), e.g. RUN_DIR/scene.xml
     initial_pose: str = "default"
     schedule: str | None = None  # None: stand@0, and run@2 when a policy is given
     log: Path | None = None
@@ -165,7 +165,7 @@ def load_policy(robot: RobotConfig, path: Path, config: Path | None) -> OnnxPoli
 def _make_bridge(robot: RobotConfig, opts: RunOptions):
     if opts.bridge == "mujoco":
         from gvhc.bridges.mujoco_bridge import MujocoBridge
-        from gvhc.bridges.mujoco_model import SimOptions
+        from gvhc.robot.mujoco_model import SimOptions
 
         return MujocoBridge(robot, SimOptions(dt=opts.physics_dt, pd_model=opts.pd_model, scene=opts.scene),  # type: ignore[arg-type]
                             lockstep=opts.lockstep, initial_pose=opts.initial_pose)  # type: ignore[arg-type]
@@ -247,7 +247,7 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
     from gvhc.controllers.stand import StandController
     from gvhc.safety.layer import SafetyLayer
     from gvhc.safety.model_rules import BalanceRule, SelfCollisionRule
-    from gvhc.safety.pin_model import PinModel
+    from gvhc.robot.pin_model import PinModel
 
     opts = resolved(opts)
     robot = load_robot_config(opts.robot)
@@ -273,8 +273,7 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
     try:
         kp, kd = robot.gain_arrays("stand")
         q_stand = robot.q_default
-        margin = robot.safety.soft_limit_margin_rad
-        damp = DampingController(np.array(robot.damping_kd), robot.q_lower + margin, robot.q_upper - margin)
+        damp = DampingController(np.array(robot.damping_kd), robot.q_soft_lower, robot.q_soft_upper)
         controllers: dict = {Mode.PASSIVE: PassiveController(robot.n), Mode.DAMP: damp, Mode.ESTOP: damp}
         policy_ctl = None
         if policy is not None:

@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from gvhc.runtime.errors import ConfigError
-from gvhc.runtime.robot_config import format_validation_error, load_yaml
+from gvhc.runtime.config_files import format_validation_error, load_yaml
 
 METADATA_KEY = "gvhc_policy_config"
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gvhc.offline.terrain import HeightMap
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.pin_model import PinModel
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ points (biased a few cm towards the camera); ``gvhc estimate-motion`` writes RUN
 the motion's world (scene.stl scaled by world_scale), its start from the first frame's fit before the
 contact repair (feet a few cm inside the floor are common there). The reference (RUN_DIR/reference.npz)
 is what the robot follows, in the motion's world and repaired, so its first pelvis pose is the start:
-RUN_DIR/scene_reference.xml is the scene file (bridges/scene_file.py: the mesh drawn, its height field
+RUN_DIR/scene_reference.xml is the scene file (robot/scene_file.py: the mesh drawn, its height field
 colliding, since MuJoCo collides a mesh as its convex hull) with ``g1_start`` there, on the ground below
 the pelvis, at the reference's heading. Its height field is RUN_DIR/scene_reference.hfield.
 """
@@ -42,9 +42,9 @@ def reference_start(reference: Path, body: str = "pelvis") -> tuple[np.ndarray, 
 
 def write_deploy_scene(run_dir: Path, robot: str = "g1_29dof", res_m: float = 0.02) -> Path:
     """RUN_DIR/scene_reference.xml (returned) and its height field."""
-    from gvhc.bridges.scene_file import mesh_heightfield, scene_xml, write_hfield
-    from gvhc.runtime.assets import mjcf_path
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.scene_file import mesh_heightfield, scene_xml, write_hfield
+    from gvhc.robot.assets import mjcf_path
+    from gvhc.robot.config import load_robot_config
 
     mesh = run_dir / "scene_motion.stl"
     if not mesh.is_file():

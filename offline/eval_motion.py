@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from gvhc.runtime.errors import GvhcError
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.config import load_robot_config
 from gvhc.offline.alignment import Alignment
 from gvhc.offline.contacts import ContactConfig, detect_contacts, foot_clearance, foot_speed, sole_points
 from gvhc.offline.eval_reconstruction import aligned_to_truth
@@ -34,7 +34,7 @@ from gvhc.offline.pose.interp import slerp, spline
 from gvhc.offline.reference import Reference
 from gvhc.offline.run_dir import RunDir
 from gvhc.offline.terrain import load_height_map
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.pin_model import PinModel
 
 
 class EvalError(GvhcError, FileNotFoundError):

@@ -11,7 +11,7 @@ inputs and parameters did not change.
   alignment.npz     E, b, s, c: Z = s (E Y + b) + c                             (§4.4, automatic or keypoints)
   scene.stl         the scene mesh, aligned metric world, z up                  (§4.4)
   scene.xml         the mesh (drawn) and its height field scene.hfield (collides), the G1 at its start pose
-                                                                                (bridges/scene_file.py)
+                                                                                (robot/scene_file.py)
   videos/*.mp4, summary.html   masks, depth, registered points, mesh; the run at a glance
 """
 
@@ -300,9 +300,9 @@ def reconstruct(inputs: Path, run: Path, opts: ReconstructOptions = ReconstructO
     _stage(run, "mesh", inp.files + [run / "alignment.npz"], asdict(mesh_cfg), do_mesh, say)
 
     def do_scene() -> dict:
-        from gvhc.bridges.scene_file import scene_xml
-        from gvhc.runtime.assets import mjcf_path
-        from gvhc.runtime.robot_config import load_robot_config
+        from gvhc.robot.scene_file import scene_xml
+        from gvhc.robot.assets import mjcf_path
+        from gvhc.robot.config import load_robot_config
         from gvhc.offline.start_pose import estimate_start_pose
 
         xy = np.full((len(masks), 2), np.nan)
@@ -312,7 +312,7 @@ def reconstruct(inputs: Path, run: Path, opts: ReconstructOptions = ReconstructO
                 xy[t] = np.median(r[:, :2], axis=0)
         sp = estimate_start_pose(xy, inp.fps)
         g1 = mjcf_path(load_robot_config(opts.robot).mjcf)
-        from gvhc.bridges.scene_file import mesh_heightfield, write_hfield
+        from gvhc.robot.scene_file import mesh_heightfield, write_hfield
 
         H, x0, y0 = mesh_heightfield(run / "scene.stl", 0.02)
         hf = write_hfield(run / "scene.hfield", H)

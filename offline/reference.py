@@ -30,13 +30,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from gvhc.runtime.errors import GvhcError
-from gvhc.runtime.robot_config import RobotConfig, load_robot_config
+from gvhc.robot.config import RobotConfig, load_robot_config
 from gvhc.offline.contacts import ContactConfig, detect_contacts, foot_clearance, foot_speed, sole_points
 from gvhc.offline.pose.estimate import Motion
 from gvhc.offline.pose.interp import continuous_quat, slerp, spline
 from gvhc.offline.repair import RepairConfig, repair
 from gvhc.offline.terrain import load_height_map
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.pin_model import PinModel
 
 REFERENCE_FPS = 50.0
 
@@ -95,7 +95,7 @@ def mujoco_body_names(cfg: RobotConfig) -> tuple[str, ...]:
     """The MJCF's bodies in MuJoCo's order, world excluded (the order the tracking environments use)."""
     import mujoco
 
-    from gvhc.runtime.assets import mjcf_path
+    from gvhc.robot.assets import mjcf_path
 
     spec = mujoco.MjSpec.from_file(str(mjcf_path(cfg.mjcf)))
     spec.compiler.discardvisual = True

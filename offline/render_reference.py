@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 
 from gvhc.runtime.errors import GvhcError
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.config import load_robot_config
 from gvhc.offline.pose.estimate import Motion
 from gvhc.offline.reference import Reference
 from gvhc.offline.run_dir import RunDir
@@ -29,7 +29,7 @@ def scene_model(stl: Path, width: int, height: int, robot: str = "g1_29dof"):
     """(MjModel, qpos addresses (n,) of the joints in motor order): the G1 with its visual meshes on the mesh."""
     import mujoco
 
-    from gvhc.bridges.mujoco_model import SimOptions, build_spec
+    from gvhc.robot.mujoco_model import SimOptions, build_spec
 
     cfg = load_robot_config(robot)
     spec = build_spec(cfg, SimOptions(visual=True, floor=False))

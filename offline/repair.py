@@ -21,7 +21,7 @@ import pinocchio as pin
 from gvhc.offline.contacts import _runs, foot_clearance, sole_points
 from gvhc.offline.pose.fit import solve_box
 from gvhc.offline.terrain import HeightMap
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.pin_model import PinModel
 
 
 @dataclass(frozen=True)

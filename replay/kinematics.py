@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,7 +28,7 @@ class BodyPoses:
     """``poses(q_motor, pos_w, quat_wxyz)`` -> world poses of every body of the robot (world body left out)."""
 
     def __init__(self, robot: RobotConfig) -> None:
-        from gvhc.bridges.mujoco_model import SimOptions, build_model, standing_height
+        from gvhc.robot.mujoco_model import SimOptions, build_model, standing_height
 
         self.model, self.idx = build_model(robot, SimOptions(floor=False))
         self.data = mujoco.MjData(self.model)

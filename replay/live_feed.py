@@ -224,7 +224,7 @@ def _child_main(argv: list[str]) -> int:
     layout = Layout(a.n_motor, a.n_obs, a.n_action, a.n_recurrent)
     mm = mmap.mmap(a.mailbox_fd, _sizes(layout)[2])
     head, row, pol = _views(mm, layout)
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.config import load_robot_config
     from gvhc.replay.frames import frame_from_row
     from gvhc.replay.live_view import LiveView
 

@@ -23,7 +23,7 @@ import numpy as np
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.log_schema import PROTO_CHANNELS
 from gvhc.runtime.log_writer import to_json
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 from gvhc.runtime.spatial import quat_to_matrix
 from gvhc.replay.frames import Frame
 from gvhc.replay.kinematics import BodyPoses

@@ -17,7 +17,8 @@ from pydantic import ValidationError
 from gvhc.runtime.errors import LogFormatError
 from gvhc.runtime.log_reader import LogData
 from gvhc.runtime.policy_config import PolicyConfig
-from gvhc.runtime.robot_config import RobotConfig, format_validation_error
+from gvhc.runtime.config_files import format_validation_error
+from gvhc.robot.config import RobotConfig
 
 
 @dataclass(frozen=True)

@@ -92,7 +92,7 @@ class SimCheck:
 
 
 def _sim_options(meta: RunMeta):
-    from gvhc.bridges.mujoco_model import SimOptions
+    from gvhc.robot.mujoco_model import SimOptions
 
     o = meta.options
     kw = {}
@@ -106,7 +106,7 @@ def _sim_options(meta: RunMeta):
 
 def _set_start_state(bridge, log: LogData) -> str:
     """Put the simulator in the state of the log's first tick; returns where the pelvis pose came from."""
-    from gvhc.bridges.mujoco_model import standing_height
+    from gvhc.robot.mujoco_model import standing_height
 
     d, m, idx = bridge.data, bridge.model, bridge.idx
     act = idx.active

@@ -94,7 +94,7 @@ def cmd_check(a: argparse.Namespace) -> int:
 
 def _preflight(spec) -> None:
     """Fail here, with the config's own message, rather than inside every worker."""
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.config import load_robot_config
     from gvhc.deploy.wiring import load_policy
     from gvhc.robustness.run_scenario import materialize
 

@@ -1,4 +1,4 @@
-"""A reconstructed scene (a scene file as ``gvhc reconstruct`` writes, bridges/scene_file.py) as terrain.
+"""A reconstructed scene (a scene file as ``gvhc reconstruct`` writes, robot/scene_file.py) as terrain.
 
 MuJoCo collides a mesh geom by its convex hull, so a scene mesh of floor, walls and blocks is one solid
 blob to it (a G1 standing on the reconstructed floor starts deep inside that hull). The scene's terrain is
@@ -57,7 +57,7 @@ class Heightfield:
 
 def sample_scene(scene_xml: Path, res_m: float = 0.02) -> Heightfield:
     """Cast a vertical ray every ``res_m`` over the scene's footprint; a miss (no geometry) is floor."""
-    from gvhc.bridges.scene_file import load_scene
+    from gvhc.robot.scene_file import load_scene
 
     scene = load_scene(scene_xml)  # the terrain alone (robot model and start frame taken out), and the start
     try:
@@ -84,7 +84,7 @@ def sample_scene(scene_xml: Path, res_m: float = 0.02) -> Heightfield:
     if len(xs) * len(ys) > 4_000_000:
         raise TerrainError(f"--scene {scene_xml}: {hi[0] - lo[0]:.1f} x {hi[1] - lo[1]:.1f} m is too large "
                            f"to sample at {res_m} m")
-    from gvhc.bridges.scene_file import ray_heights
+    from gvhc.robot.scene_file import ray_heights
 
     H = ray_heights(m, d, xs, ys, float(hi[2]) + 0.1)
     return Heightfield(np.clip(H, 0.0, None), float(xs[0]), float(ys[0]), res_m, str(scene_xml),
@@ -117,7 +117,7 @@ def install(bridge, hf: Heightfield) -> None:
     holds; that is checked, not assumed."""
     from dataclasses import replace
 
-    from gvhc.bridges.mujoco_model import build_spec
+    from gvhc.robot.mujoco_model import build_spec
 
     # the bridge's own physics settings, without a mesh scene of its own (that would collide as its hull)
     spec = build_spec(bridge.cfg, replace(bridge.opts, scene=None))

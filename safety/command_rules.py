@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from gvhc.runtime.records import JointCommand, RobotState
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 from gvhc.safety.state_rules import joint_names
 from gvhc.safety.verdict import Level, Verdict
 
@@ -122,9 +122,7 @@ class JointLimitClamp:
 
     def __init__(self, cfg: RobotConfig) -> None:
         self.cfg = cfg
-        m = cfg.safety.soft_limit_margin_rad
-        self._lo = cfg.q_lower + m
-        self._hi = cfg.q_upper - m
+        self._lo, self._hi = cfg.q_soft_lower, cfg.q_soft_upper
 
     def apply(self, state: RobotState, cmd: JointCommand) -> Verdict | None:
         q = cmd.q
@@ -149,8 +147,7 @@ class QuickCommandCheck:
 
     def __init__(self, cfg: RobotConfig, rate: TargetRateLimit) -> None:
         n = cfg.n
-        m = cfg.safety.soft_limit_margin_rad
-        lo, hi = cfg.q_lower + m, cfg.q_upper - m
+        lo, hi = cfg.q_soft_lower, cfg.q_soft_upper
         self._rate = rate
         self._mid = 0.5 * (lo + hi)
         shrink = 1.0 - 1e-12  # rounding of the centred form must never pass what the rules would clamp

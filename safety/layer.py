@@ -17,7 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from gvhc.runtime.records import JointCommand, Mode, RobotState
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 from gvhc.safety.command_rules import JointLimitClamp, QuickCommandCheck, TargetRateLimit, TorqueClamp, VelocityClamp
 from gvhc.safety.state_rules import FallDetector, QuickStateCheck, StateSanity, StreamCheck, Watchdog
 from gvhc.safety.verdict import CLEAR, Decision, Level, Verdict, decide
@@ -37,8 +37,7 @@ class SafetyLayer:
     def __init__(self, cfg: RobotConfig, model_rules: list[ModelRule] | None = None) -> None:
         self.cfg = cfg
         self._kd = np.array(cfg.damping_kd, dtype=np.float64)
-        self._soft_lo = cfg.q_lower + cfg.safety.soft_limit_margin_rad
-        self._soft_hi = cfg.q_upper - cfg.safety.soft_limit_margin_rad
+        self._soft_lo, self._soft_hi = cfg.q_soft_lower, cfg.q_soft_upper
         self.sanity = StateSanity(cfg)
         self.fall = FallDetector(cfg)
         self._quick_state = QuickStateCheck(cfg)

@@ -11,7 +11,7 @@ from typing import Callable
 import numpy as np
 
 from gvhc.runtime.records import JointCommand, Mode, RobotState
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.pin_model import PinModel
 from gvhc.safety.support import support_margin
 from gvhc.safety.verdict import Level, Verdict
 

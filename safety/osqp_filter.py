@@ -82,9 +82,9 @@ import scipy.sparse as sp
 
 from gvhc.runtime.errors import GvhcError
 from gvhc.runtime.records import JointCommand, Mode, RobotState
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 from gvhc.safety.command_rules import torque_bounds
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.pin_model import PinModel
 from gvhc.safety.support import support_polygon
 from gvhc.safety.verdict import Level, Verdict
 
@@ -620,7 +620,7 @@ def build_qp(
     nd = ~driven
 
     # Limit rows: soft joint limits, torque bounds, rate bound; their intersection is the row.
-    j_lo, j_hi = cfg.q_lower + s.soft_limit_margin_rad, cfg.q_upper - s.soft_limit_margin_rad
+    j_lo, j_hi = cfg.q_soft_lower, cfg.q_soft_upper
     t_lo, t_hi = torque_bounds(state, cmd, cfg.effort_limit)
     r_lo, r_hi = q_prev - s.max_target_step_rad, q_prev + s.max_target_step_rad
     hard_lo, hard_hi = np.maximum(j_lo, r_lo), np.minimum(j_hi, r_hi)

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from gvhc.runtime.records import RobotState
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 from gvhc.runtime.spatial import tilt_angle
 from gvhc.safety.verdict import Level, Verdict
 

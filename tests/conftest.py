@@ -35,7 +35,7 @@ def g1_onnx(tmp_path_factory: pytest.TempPathFactory, torchscript_path: Path) ->
 
 @pytest.fixture(scope="session")
 def g1_cfg():
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.config import load_robot_config
 
     return load_robot_config("g1_29dof")
 

@@ -50,7 +50,7 @@ def motion_policy(tmp_path: Path, joint_pos: np.ndarray, joint_vel: np.ndarray, 
     time_step (1, 1) float; outputs actions = obs @ W (W random * weight_scale: zero by default) and the
     reference at frame clamp(floor(time_step), 0, T-1). motion: overrides of the config's motion entry (the
     graph keeps the standard tensor names); observations: the config's terms (default MOTION_OBS)."""
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.config import load_robot_config
 
     rb = load_robot_config(robot)
     jp, jv, bq = (np.asarray(a, np.float32) for a in (joint_pos, joint_vel, body_quat_w))

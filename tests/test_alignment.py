@@ -55,8 +55,8 @@ def test_automatic_alignment_finds_floor_and_scale():
 def test_g1_standing_height_constant_matches_the_model():
     import mujoco
 
-    from gvhc.bridges.mujoco_model import SimOptions, build_model, standing_height
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.mujoco_model import SimOptions, build_model, standing_height
+    from gvhc.robot.config import load_robot_config
     from gvhc.offline.alignment import G1_STANDING_HEIGHT_M
 
     cfg = load_robot_config("g1_29dof")

@@ -17,15 +17,16 @@ from tests.conftest import ROOT
 # folder -> import name; the order is the layering: a package may import only packages listed before it
 LAYERS: dict[str, tuple[str, frozenset[str]]] = {
     "gvhc_runtime": ("runtime", frozenset()),
-    "controllers": ("controllers", frozenset({"runtime"})),
-    "safety": ("safety", frozenset({"runtime"})),
-    "bridges": ("bridges", frozenset({"runtime", "controllers"})),
-    "replay": ("replay", frozenset({"runtime", "bridges"})),
-    "deploy": ("deploy", frozenset({"runtime", "controllers", "safety", "bridges", "replay"})),
-    "robustness": ("robustness", frozenset({"runtime", "controllers", "safety", "bridges", "deploy"})),
-    "offline": ("offline", frozenset({"runtime", "controllers", "safety", "bridges", "replay", "deploy"})),
-    "app": ("app", frozenset({"runtime", "controllers", "safety", "bridges", "replay", "deploy", "robustness",
-                              "offline"})),
+    "robot": ("robot", frozenset({"runtime"})),
+    "controllers": ("controllers", frozenset({"runtime", "robot"})),
+    "safety": ("safety", frozenset({"runtime", "robot"})),
+    "bridges": ("bridges", frozenset({"runtime", "robot", "controllers"})),
+    "replay": ("replay", frozenset({"runtime", "robot", "bridges"})),
+    "deploy": ("deploy", frozenset({"runtime", "robot", "controllers", "safety", "bridges", "replay"})),
+    "robustness": ("robustness", frozenset({"runtime", "robot", "controllers", "safety", "bridges", "deploy"})),
+    "offline": ("offline", frozenset({"runtime", "robot", "controllers", "safety", "bridges", "replay", "deploy"})),
+    "app": ("app", frozenset({"runtime", "robot", "controllers", "safety", "bridges", "replay", "deploy",
+                              "robustness", "offline"})),
 }
 BARE = {folder for folder in LAYERS} | {name for name, _ in LAYERS.values()}
 

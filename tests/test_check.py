@@ -135,8 +135,8 @@ def test_terrain_from_a_scene_file(spec, g1_cfg, tmp_path):
     under the start, a 10 cm block ahead; sampled into a heightfield, installed, stood on."""
     import trimesh
 
-    from gvhc.bridges.scene_file import scene_xml
-    from gvhc.runtime.assets import mjcf_path
+    from gvhc.robot.scene_file import scene_xml
+    from gvhc.robot.assets import mjcf_path
     from gvhc.robustness.terrain import install, sample_scene, stand_on
 
     floor = trimesh.creation.box(extents=[4.0, 4.0, 0.02])

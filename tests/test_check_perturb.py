@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gvhc.bridges.mujoco_bridge import MujocoBridge
-from gvhc.bridges.mujoco_model import SimOptions
+from gvhc.robot.mujoco_model import SimOptions
 from gvhc.runtime.records import JointCommand
 from gvhc.robustness.commands import CommandScript, sequence
 from gvhc.robustness.perturb import PerturbedBridge, SensorNoise, apply_model_factors

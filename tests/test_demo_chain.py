@@ -123,7 +123,7 @@ def test_the_recovered_reference_loads_in_the_tracking_environment_at_its_start_
     recovered terrain, where the deployment scene puts the G1."""
     import numpy as np
 
-    from gvhc.bridges.scene_file import load_scene
+    from gvhc.robot.scene_file import load_scene
     from gvhc.runtime.spatial import quat_yaw
     from gvhc.offline.train.config import RandomizationConfig, TrainConfig
     from gvhc.offline.train.env import TrackingEnv

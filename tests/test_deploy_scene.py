@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from gvhc.bridges.mujoco_bridge import MujocoBridge
-from gvhc.bridges.mujoco_model import SimOptions
-from gvhc.bridges.scene_file import load_scene
+from gvhc.robot.mujoco_model import SimOptions
+from gvhc.robot.scene_file import load_scene
 from gvhc.runtime.records import JointCommand
 from gvhc.offline.deploy_scene import DeploySceneError, write_deploy_scene
 from tests.test_path_follow import write_reference

@@ -201,7 +201,7 @@ def test_frame_counter_clamps_at_the_end_and_restarts_at_engage(tmp_path, g1_cfg
 
 def test_gvhc_run_plays_a_motion_policy(tmp_path):
     from gvhc.runtime.log_reader import read_log
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.config import load_robot_config
 
     t_n = 40  # 0.8 s at 50 Hz: the reference ends inside the 1.5 s of RUN
     q0 = load_robot_config("g1_29dof").q_default

@@ -20,7 +20,7 @@ from gvhc.runtime.records import JointCommand, Mode, RobotState
 from gvhc.safety.command_rules import torque_bounds
 from gvhc.safety.layer import SafetyLayer
 from gvhc.safety.osqp_filter import OsqpFilter, QpBuildError, QpContext, QpLayout, RowKind, build_qp, reduce_polygon
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.pin_model import PinModel
 from gvhc.safety.support import point_in_polygon_margin, support_polygon
 from gvhc.safety.verdict import Level
 from tests.safety_helpers import filtered
@@ -590,7 +590,7 @@ def test_rate_reference_hook(cfg, pm):
 
 def test_locked_joints_variant(cfg):
     """The 23-DoF G1 (locked waist roll / pitch and wrists): locked slots get no coupling, the rest works."""
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.config import load_robot_config
 
     c23 = load_robot_config("g1_23dof")
     pm23 = PinModel(c23)

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gvhc.bridges.mujoco_model import SimOptions, build_model, standing_height
-from gvhc.runtime.robot_config import load_robot_config
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.mujoco_model import SimOptions, build_model, standing_height
+from gvhc.robot.config import load_robot_config
+from gvhc.robot.pin_model import PinModel
 from gvhc.safety.support import feet_in_contact, point_in_polygon_margin, support_margin, support_polygon
 
 N_RANDOM = 20
@@ -135,7 +135,7 @@ def test_locked_joints_held_at_zero_like_the_simulator():
 
 
 def test_urdf_gives_the_same_kinematics(cfg, pm):
-    from gvhc.safety.urdf_reference import fetch_g1_urdf
+    from gvhc.robot.urdf_reference import fetch_g1_urdf
 
     path = fetch_g1_urdf()
     assert (path.parent / "ORIGIN.txt").is_file() and (path.parent / "LICENSE").is_file()

@@ -20,7 +20,7 @@ from tests.conftest import ROOT
 
 @pytest.fixture(scope="module")
 def pin_model(g1_cfg):
-    from gvhc.safety.pin_model import PinModel
+    from gvhc.robot.pin_model import PinModel
 
     return PinModel(g1_cfg)
 
@@ -59,7 +59,7 @@ def test_angular_velocity_of_a_constant_rotation_rate():
 def test_body_order_is_mujocos_and_fk_matches_mujoco(g1_cfg, pin_model):
     import mujoco
 
-    from gvhc.runtime.assets import mjcf_path
+    from gvhc.robot.assets import mjcf_path
 
     names = mujoco_body_names(g1_cfg)
     assert names[0] == "pelvis" and len(names) == 30

@@ -6,9 +6,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from gvhc.bridges.mujoco_model import SimOptions, build_model
+from gvhc.robot.mujoco_model import SimOptions, build_model
 from gvhc.runtime.errors import ConfigError
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.config import load_robot_config
 
 
 @pytest.mark.parametrize("name", ["g1_29dof", "g1_23dof"])

@@ -233,12 +233,12 @@ def test_a_safety_rule_that_raises_damps_and_the_loop_goes_on(tmp_path):
     """A model rule's library failing mid-run (here: from 1 s on) passes no command: the tick sends damping,
     the machine is forced to DAMP with the reason, and the loop keeps ticking to its end instead of dying."""
     from gvhc.bridges.mujoco_bridge import MujocoBridge
-    from gvhc.bridges.mujoco_model import SimOptions
+    from gvhc.robot.mujoco_model import SimOptions
     from gvhc.controllers.damping import DampingController, PassiveController
     from gvhc.controllers.modes import ModeMachine, ScheduledOperator, parse_schedule
     from gvhc.controllers.stand import StandController
     from gvhc.runtime.loop import Runtime
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.config import load_robot_config
     from gvhc.safety.layer import SafetyLayer
 
     class FailingRule:

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from gvhc.runtime.records import JointCommand, Mode, RobotState
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.config import load_robot_config
 from gvhc.deploy.wiring import RunOptions, build_run
 from gvhc.safety.layer import SafetyLayer
 from gvhc.safety.model_rules import BalanceRule, SelfCollisionRule
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.pin_model import PinModel
 from gvhc.safety.verdict import Level
 from tests.safety_helpers import filtered
 

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from gvhc.runtime.records import JointCommand, Mode, RobotState
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.config import load_robot_config
 from gvhc.safety.layer import SafetyLayer
 from gvhc.runtime.spatial import tilt_angle
 from gvhc.safety.state_rules import Watchdog

@@ -1,4 +1,4 @@
-"""Scene files (bridges/scene_file.py): the reconstructed terrain and start pose, in MuJoCo and the runtime."""
+"""Scene files (robot/scene_file.py): the reconstructed terrain and start pose, in MuJoCo and the runtime."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from gvhc.bridges.mujoco_bridge import MujocoBridge
-from gvhc.bridges.mujoco_model import SimOptions
-from gvhc.bridges.scene_file import load_scene, scene_xml
-from gvhc.runtime.assets import mjcf_path
+from gvhc.robot.mujoco_model import SimOptions
+from gvhc.robot.scene_file import load_scene, scene_xml
+from gvhc.robot.assets import mjcf_path
 from gvhc.runtime.errors import ConfigError
 from tests.conftest import ROOT
 

@@ -12,13 +12,13 @@ import onnx
 import pytest
 import torch
 
-from gvhc.bridges.scene_file import scene_xml, write_hfield
-from gvhc.runtime.assets import mjcf_path
+from gvhc.robot.scene_file import scene_xml, write_hfield
+from gvhc.robot.assets import mjcf_path
 from gvhc.runtime.log_reader import read_log
 from gvhc.runtime.observations import ObsContext, ObservationBuilder
 from gvhc.runtime.onnx_policy import OnnxPolicy
 from gvhc.runtime.records import RobotState
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.config import load_robot_config
 from gvhc.offline.train.config import PpoConfig, TrainConfig
 from gvhc.offline.train.easy_reference import stepping_in_place
 from gvhc.offline.train.env import TrackingEnv

@@ -24,7 +24,7 @@ from gvhc.bridges.transport import DdsTransport
 from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowState_, LowStateCodec, lowcmd_crc, \
     make_lowcmd  # fmt: skip
 from gvhc.runtime.records import JointCommand
-from gvhc.runtime.robot_config import RobotConfig, load_robot_config
+from gvhc.robot.config import RobotConfig, load_robot_config
 from tests.wire_helpers import domain_for, gvhc, read_status, start_server, stop
 
 MM = 5  # the G1 29-DoF's mode_machine (robot config)

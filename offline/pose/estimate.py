@@ -30,7 +30,7 @@ from typing import Callable
 import numpy as np
 
 from gvhc.runtime.errors import GvhcError
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.config import load_robot_config
 from gvhc.offline.pose.fit import FitConfig, FrameFit, FrameFitter, thin
 from gvhc.offline.pose.interp import bridge, bridge_quat
 from gvhc.offline.pose.model import PoseModel
@@ -276,8 +276,8 @@ def write_scene(run_dir: Path, kappa: float, model: PoseModel, q0: np.ndarray) -
     motion's first pose (its ground point under the pelvis and its heading); q0 (nq,) in that world."""
     import trimesh
 
-    from gvhc.bridges.scene_file import mesh_heightfield, scene_xml, write_hfield
-    from gvhc.runtime.assets import mjcf_path
+    from gvhc.robot.scene_file import mesh_heightfield, scene_xml, write_hfield
+    from gvhc.robot.assets import mjcf_path
 
     src = run_dir / "scene.stl"
     if not src.is_file():

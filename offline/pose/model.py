@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from gvhc.runtime.assets import cache_root, mjcf_path
+from gvhc.robot.assets import cache_root, mjcf_path
 from gvhc.runtime.errors import AssetError
-from gvhc.runtime.robot_config import RobotConfig
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.config import RobotConfig
+from gvhc.robot.pin_model import PinModel
 
 # Joint groups for per-limb confidence, by name prefix (SDK order keeps each group contiguous on the G1).
 GROUPS: dict[str, tuple[str, ...]] = {

@@ -112,7 +112,7 @@ def synthesize(opts: SynthOptions, out: Path, progress=print) -> Path:
     import imageio.v2 as imageio
     import mujoco
 
-    from gvhc.runtime.robot_config import load_robot_config
+    from gvhc.robot.config import load_robot_config
     from gvhc.offline.synthetic.camera import CV_FROM_MJ, camera_path
     from gvhc.offline.synthetic.scene import build_scene, scene_props
 

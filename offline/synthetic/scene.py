@@ -10,9 +10,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from gvhc.bridges.mujoco_model import SimOptions, build_spec
+from gvhc.robot.mujoco_model import SimOptions, build_spec
 from gvhc.runtime.errors import ConfigError
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 
 SCENES = ("blocks", "steps")
 

@@ -14,11 +14,11 @@ import numpy as np
 
 from gvhc.runtime.errors import GvhcError
 from gvhc.runtime.log_reader import read_log
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.config import load_robot_config
 from gvhc.offline.contacts import ContactConfig, detect_contacts, foot_clearance, foot_speed, sole_points
 from gvhc.offline.reference import REFERENCE_FPS, Reference, angular_velocity, body_trajectories, mujoco_body_names, resample
 from gvhc.offline.terrain import HeightMap
-from gvhc.safety.pin_model import PinModel
+from gvhc.robot.pin_model import PinModel
 
 ROOT = Path(__file__).resolve().parents[2]
 WALKING_POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"

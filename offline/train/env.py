@@ -18,7 +18,7 @@ from tensordict import TensorDict
 from gvhc.runtime.observations import anchor_ori_b
 from gvhc.runtime.spatial import quat_conj, quat_mul, quat_to_matrix, yaw_rotate
 from gvhc.runtime.policy_config import PolicyConfig
-from gvhc.runtime.robot_config import load_robot_config
+from gvhc.robot.config import load_robot_config
 from gvhc.offline.train.config import TrainConfig
 from gvhc.offline.train.gains import tracking_drive
 from gvhc.offline.train.motion import MotionData, load_motion

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 
 
 def tracking_drive(robot: RobotConfig, natural_freq_hz: float, damping_ratio: float,

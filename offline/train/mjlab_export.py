@@ -61,7 +61,7 @@ def export_mjlab(run_dir: Path, out: Path, name: str | None = None) -> Path:
     terrain_note = "This run has no reconstructed terrain (flat ground)."
     scene = run_dir / "scene_motion.xml"
     if scene.is_file():
-        from gvhc.bridges.scene_file import load_scene
+        from gvhc.robot.scene_file import load_scene
 
         sf = load_scene(scene)
         for el in ("scene_motion.hfield", "scene_motion.stl"):

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from gvhc.runtime.policy_config import ActionConfig, MotionConfig, ObsTerm, PolicyConfig
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 from gvhc.offline.train.config import TrainConfig
 from gvhc.offline.train.motion import MotionData
 

@@ -1,7 +1,7 @@
 """N MuJoCo instances of the G1 stepped in parallel threads (MuJoCo releases the GIL while it steps).
 
 Each instance has its own MjModel copy, so friction and mass can differ per environment. The drive is
-the implicit PD of bridges/mujoco_model.py with fixed gains: bias [0, -kp, -kd], ctrl = kp q*, the
+the implicit PD of robot/mujoco_model.py with fixed gains: bias [0, -kp, -kd], ctrl = kp q*, the
 damping integrated implicitly (``implicitfast``), torque clipped at the motor's effort limit.
 """
 
@@ -14,8 +14,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from gvhc.bridges.mujoco_model import SimOptions, build_model
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.mujoco_model import SimOptions, build_model
+from gvhc.robot.config import RobotConfig
 
 
 class SimPool:

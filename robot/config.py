@@ -9,16 +9,15 @@ from __future__ import annotations
 
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, TypeVar
+from typing import Annotated
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from gvhc.runtime.config_files import format_validation_error, load_yaml
 from gvhc.runtime.errors import ConfigError
 
 CONFIG_ROOT = Path(__file__).resolve().parents[1] / "configs"
-M = TypeVar("M", bound=BaseModel)
 
 
 class _Strict(BaseModel):
@@ -160,6 +159,16 @@ class RobotConfig(_Strict):
     def q_upper(self) -> np.ndarray:
         return self._arr("upper")
 
+    @property
+    def q_soft_lower(self) -> np.ndarray:
+        """(n,) lower limits shrunk by ``safety.soft_limit_margin_rad``: no target is sent below them."""
+        return self.q_lower + self.safety.soft_limit_margin_rad
+
+    @property
+    def q_soft_upper(self) -> np.ndarray:
+        """(n,) upper limits shrunk by ``safety.soft_limit_margin_rad``: no target is sent above them."""
+        return self.q_upper - self.safety.soft_limit_margin_rad
+
     @cached_property
     def velocity_limit(self) -> np.ndarray:
         return self._arr("velocity_limit")
@@ -198,33 +207,6 @@ class RobotConfig(_Strict):
             ) from None
 
 
-def format_validation_error(path: Path | str, err: ValidationError) -> str:
-    """One line per problem: ``file: key.path: message``."""
-    lines = []
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "<root>"
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        lines.append(f"{path}: {loc}: {msg}")
-    return "; ".join(lines)
-
-
-def load_yaml(path: Path) -> dict:
-    if not path.is_file():
-        raise ConfigError(f"{path}: file not found")
-    try:
-        data = yaml.load(path.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))  # C: ~10x faster
-    except yaml.YAMLError as e:
-        where = getattr(e, "problem_mark", None)
-        at = f" (line {where.line + 1}, column {where.column + 1})" if where is not None else ""
-        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
-        raise ConfigError(f"{path}: not valid YAML{at}: {problem}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
-    return data
-
-
 def resolve_robot_path(name_or_path: str | Path) -> Path:
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml"):
@@ -234,17 +216,6 @@ def resolve_robot_path(name_or_path: str | Path) -> Path:
         known = sorted(x.stem for x in (CONFIG_ROOT / "robots").glob("*.yaml"))
         raise ConfigError(f"unknown robot {name_or_path!r}; known: {', '.join(known)} (or pass a .yaml path)")
     return cand
-
-
-def load_validated(path: Path, model: type[M]) -> M:
-    """A YAML file validated by ``model``; every problem named by file and key. The result remembers its
-    file in ``source``."""
-    data = load_yaml(path)
-    try:
-        cfg = model.model_validate(data)
-    except ValidationError as e:
-        raise ConfigError(format_validation_error(path, e)) from None
-    return cfg.model_copy(update={"source": path})
 
 
 def _merged(base: dict, over: dict) -> dict:

@@ -3,7 +3,7 @@
 It comes from the pinned PyPI wheel ``example-robot-data==6.0.0`` (data only, 131 MB; upstream
 gepetto/example-robot-data, whose ``g1_description`` is Unitree's ``unitree_ros`` G1 description). Only the
 one URDF file is extracted (no meshes: kinematics need none), with the wheel's licence, the description's
-README and an ORIGIN.txt, into ``gvhc_runtime.assets.cache_root() / "urdf" / "example-robot-data-6.0.0"``.
+README and an ORIGIN.txt, into ``gvhc.robot.assets.cache_root() / "urdf" / "example-robot-data-6.0.0"``.
 ``GVHC_OFFLINE=1`` forbids the download, as for the MJCF.
 """
 
@@ -14,7 +14,7 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from gvhc.runtime.assets import cache_root, download_wheel, sha256_file
+from gvhc.robot.assets import cache_root, download_wheel, sha256_file
 from gvhc.runtime.errors import AssetError
 
 PACKAGE = "example-robot-data"

@@ -1,6 +1,6 @@
 """Pinocchio model of the robot for the safety checks: kinematics, CoM, feet and capsule self-collision.
 
-Built from the SAME MJCF file the simulator loads (``gvhc_runtime.assets.mjcf_path(cfg.mjcf)``):
+Built from the SAME MJCF file the simulator loads (``gvhc.robot.assets.mjcf_path(cfg.mjcf)``):
 ``pin.buildModelFromMJCF`` gives the kinematic tree with the MJCF's ``freejoint`` as a free-flyer root,
 ``pin.buildGeomFromMJCF(..., pin.COLLISION)`` the capsule/sphere collision geoms (``*_collision``).
 
@@ -33,9 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from gvhc.runtime.assets import mjcf_path
+from gvhc.robot.assets import mjcf_path
 from gvhc.runtime.errors import ConfigError
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 
 log = logging.getLogger(__name__)
 

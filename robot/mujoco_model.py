@@ -16,9 +16,9 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from gvhc.runtime.assets import mjcf_path
+from gvhc.robot.assets import mjcf_path
 from gvhc.runtime.errors import ConfigError
-from gvhc.runtime.robot_config import RobotConfig
+from gvhc.robot.config import RobotConfig
 
 PdModel = Literal["explicit", "implicit"]
 IMU_QUAT, IMU_GYRO, IMU_ACC = "gvhc_imu_quat", "gvhc_imu_gyro", "gvhc_imu_acc"
@@ -36,7 +36,7 @@ class SimOptions:
     # Visual meshes are only for rendering: without them the model compiles in ~1 ms instead of ~1 s and
     # the process stays ~400 MB smaller. They have no mass and no contacts, so physics is the same.
     visual: bool = False
-    # a scene file (bridges/scene_file.py): terrain added to the floor, and where the G1 starts
+    # a scene file (robot/scene_file.py): terrain added to the floor, and where the G1 starts
     scene: Path | None = None
 
     def __post_init__(self) -> None:
@@ -109,7 +109,7 @@ def build_spec(cfg: RobotConfig, opts: SimOptions) -> mujoco.MjSpec:
         floor.rgba = [0.35, 0.4, 0.45, 1]
         floor.priority = 1  # MuJoCo takes the higher-priority geom's friction: the floor's decides
     if opts.scene is not None:
-        from gvhc.bridges.scene_file import attach_terrain, load_scene
+        from gvhc.robot.scene_file import attach_terrain, load_scene
 
         attach_terrain(spec, load_scene(opts.scene))
     light = spec.worldbody.add_light()

@@ -18,7 +18,7 @@ import zipfile
 from pathlib import Path
 
 from gvhc.runtime.errors import AssetError
-from gvhc.runtime.robot_config import MjcfSource
+from gvhc.robot.config import MjcfSource
 
 
 def cache_root() -> Path:
