@@ -36,7 +36,6 @@ from mcap.records import (
 
 from gvhc.runtime.errors import LogFormatError
 from gvhc.runtime.log_schema import FIELDS, NAN_WHEN_ABSENT, OPTIONAL_FIELDS, RESERVED_METADATA, TOPICS
-from gvhc.runtime.records import REMOTE_BYTES
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 

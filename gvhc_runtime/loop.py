@@ -16,9 +16,9 @@ from typing import Callable
 
 import numpy as np
 
-from gvhc.runtime.contracts import Bridge, Machine, Operator, Safety, TickLog, Verdict
+from gvhc.runtime.contracts import Bridge, Decision, Machine, Operator, Safety, TickLog, Verdict
 from gvhc.runtime.spatial import tilt_angle
-from gvhc.runtime.records import NO_STEP_INFO, BasePose, JointCommand, Mode, RobotState, StepInfo
+from gvhc.runtime.records import NO_STEP_INFO, JointCommand, Mode, RobotState, StepInfo
 
 
 FORCING_LEVEL = 2  # a verdict at this level (DAMP) or above forces a mode: it gets a full tick even on old state

@@ -15,7 +15,7 @@ import numpy as np
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.policy_config import ObsTerm, PolicyConfig
 from gvhc.runtime.records import RobotState
-from gvhc.runtime.spatial import projected_gravity, quat_to_matrix, quat_yaw, yaw_rotate
+from gvhc.runtime.spatial import quat_to_matrix
 
 
 def anchor_ori_b(quat_robot_wxyz: np.ndarray, quat_ref_wxyz: np.ndarray) -> np.ndarray:

@@ -8,7 +8,6 @@ runtime cannot tell it from the simulator and every safety rule sees the perturb
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass
 

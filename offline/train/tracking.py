@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gvhc.runtime.spatial import (projected_gravity, quat_angle, quat_conj, quat_mul, quat_to_matrix, quat_yaw, rotate,
+from gvhc.runtime.spatial import (projected_gravity, quat_angle, quat_mul, quat_to_matrix, quat_yaw, rotate,
                                   yaw_rotate)
 from gvhc.offline.train.config import RewardConfig, TerminationConfig
 
