@@ -217,7 +217,7 @@ def _foreign_publisher_check(bridge, damp: bool):
     return check
 
 
-def _make_follower(opts: RunOptions, bridge, policy: OnnxPolicy | None, policy_ctl):
+def _make_follower(opts: RunOptions, robot: RobotConfig, bridge, policy: OnnxPolicy | None, policy_ctl):
     """The --follow operator: the velocity command steered along the reference's root path from the
     bridge's base pose (the simulator's ground truth: nothing on a real G1 measures its position)."""
     from gvhc.controllers.path_follow import FollowConfig, FollowOperator, load_root_path
@@ -232,7 +232,7 @@ def _make_follower(opts: RunOptions, bridge, policy: OnnxPolicy | None, policy_c
         raise ConfigError(f"--follow needs the base position: with --bridge {opts.bridge} add --sim-ground-truth "
                           f"(the virtual G1's; a real G1 reports no position)")
     limits = tuple(min(a, b) for a, b in zip(FollowConfig().max_cmd, policy.cfg.command.max))
-    return FollowOperator(load_root_path(opts.follow), policy_ctl.velocity, bridge.ground_truth,
+    return FollowOperator(load_root_path(opts.follow, body=robot.base_body), policy_ctl.velocity, bridge.ground_truth,
                           FollowConfig(max_cmd=limits), update_dt=policy.cfg.policy_dt)  # type: ignore[arg-type]
 
 
@@ -288,7 +288,7 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
         machine = ModeMachine(controllers)
         observe = opts.wire is not None and opts.wire.observe
         ops: list = []
-        follower = _make_follower(opts, bridge, policy, policy_ctl) if opts.follow is not None else None
+        follower = _make_follower(opts, robot, bridge, policy, policy_ctl) if opts.follow is not None else None
         if not observe and opts.operator == "schedule":
             ops.append(ScheduledOperator(schedule))
         elif not observe:

@@ -51,7 +51,8 @@ def write_deploy_scene(run_dir: Path, robot: str = "g1_29dof", res_m: float = 0.
         mesh = run_dir / "scene.stl"  # estimate-motion kept the aligned world's scale
     if not mesh.is_file():
         raise DeploySceneError(f"{run_dir}: no scene_motion.stl or scene.stl (run gvhc reconstruct)")
-    pelvis, yaw = reference_start(run_dir / "reference.npz")
+    cfg = load_robot_config(robot)
+    pelvis, yaw = reference_start(run_dir / "reference.npz", cfg.base_body)
     H, x0, y0 = mesh_heightfield(mesh, res_m)
     # the ground under the pelvis: the highest terrain cell below it (the bilinear surface MuJoCo collides with)
     j = int(np.clip(round((pelvis[0] - x0) / res_m), 0, H.shape[1] - 1))
@@ -62,6 +63,6 @@ def write_deploy_scene(run_dir: Path, robot: str = "g1_29dof", res_m: float = 0.
     hfield = write_hfield(run_dir / "scene_reference.hfield", H)
     quat = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
     out = run_dir / SCENE_NAME
-    out.write_text(scene_xml([mesh], mjcf_path(load_robot_config(robot).mjcf), np.array([pelvis[0], pelvis[1], ground]),
-                             quat, (hfield, H, x0, y0, res_m)))
+    out.write_text(scene_xml([mesh], mjcf_path(cfg.mjcf), np.array([pelvis[0], pelvis[1], ground]),
+                             quat, (hfield, H, x0, y0, res_m), base_body=cfg.base_body))
     return out

@@ -42,7 +42,7 @@ def build_layout(log: LogData, meta: RunMeta) -> fl.Layout:
         return names[i].removesuffix("_joint")
 
     three_d = fl.ThreeDeePanel(title="G1 (live view: /tf, /robot)", config=fl.ThreeDeeConfig(
-        follow_tf="pelvis", follow_mode="follow-position", fixed_frame="world",
+        follow_tf=meta.robot.base_body if meta.robot else "pelvis", follow_mode="follow-position", fixed_frame="world",
         topics={"/robot": fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
         layers={"grid": fl.BaseRendererGridLayerSettings(visible=True, frame_id="world", size=10, divisions=10)},
     ))  # fmt: skip

@@ -98,8 +98,9 @@ def write_hfield(path: Path, heights: np.ndarray) -> Path:
 
 
 def scene_xml(terrain_files: list[Path], g1_mjcf: Path, start_pos: np.ndarray, start_quat: np.ndarray,
-              hfield: tuple[Path, np.ndarray, float, float, float] | None = None) -> str:
-    """The scene file text: each mesh file as a static terrain geom, the G1 attached at its start frame.
+              hfield: tuple[Path, np.ndarray, float, float, float] | None = None, base_body: str = "pelvis") -> str:
+    """The scene file text: each mesh file as a static terrain geom, the G1 attached at its start frame by
+    its base body (the robot config's ``base_body``).
 
     MuJoCo collides a mesh by its convex hull: a floor with blocks is one solid blob to it. With ``hfield``
     (file, heights (nrow, ncol), x0, y0, res_m) the meshes are drawn only and the height field collides."""
@@ -119,7 +120,7 @@ def scene_xml(terrain_files: list[Path], g1_mjcf: Path, start_pos: np.ndarray, s
     q = " ".join(f"{x:.9f}" for x in start_quat)
     return (f'<mujoco model="gvhc_scene">\n  <asset>{meshes}\n    <model name="g1" file="{g1_mjcf}"/>\n  </asset>\n'
             f'  <worldbody>{geoms}\n    <frame name="{START_FRAME}" pos="{p}" quat="{q}">\n'
-            f'      <attach model="g1" body="pelvis" prefix=""/>\n    </frame>\n  </worldbody>\n</mujoco>\n')
+            f'      <attach model="g1" body="{base_body}" prefix=""/>\n    </frame>\n  </worldbody>\n</mujoco>\n')
 
 
 def load_scene(path: Path) -> SceneFile:

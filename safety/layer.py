@@ -28,7 +28,9 @@ class CommandRule(Protocol):
 
 
 class ModelRule(Protocol):
-    """A rule that needs the mode (e.g. balance only while standing) and may only flag, never clamp."""
+    """A rule that needs the mode (e.g. balance only while standing) and may only flag, never clamp. A rule
+    with a ``bind_rate_reference(fn)`` method is given the layer's own last-sent-target reference (one memory
+    of what went out, kept by the rate limit)."""
 
     def check(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Verdict | None: ...
 
@@ -48,7 +50,16 @@ class SafetyLayer:
         self._rules: list[CommandRule] = [self._rate, VelocityClamp(cfg), self._torque, JointLimitClamp(cfg)]
         self._quick_cmd = QuickCommandCheck(cfg, self._rate)
         self.model_rules = list(model_rules or [])
+        for rule in self.model_rules:
+            bind = getattr(rule, "bind_rate_reference", None)
+            if bind is not None:
+                bind(self.rate_reference)
         self._estop: str | None = None
+
+    def rate_reference(self, state: RobotState) -> np.ndarray:
+        """(n,) [rad] where each driven target steps from this tick: the last target that went out where that
+        joint was driven, else the measured position (a new array)."""
+        return self._rate.reference(state, np.empty(self.cfg.n))
 
     # -- e-stop: latched until reset ------------------------------------------------------------------
     def estop(self, reason: str) -> None:

@@ -811,8 +811,14 @@ class OsqpFilter:
             return np.asarray(self._rate_reference(state), dtype=np.float64)
         return np.where(self._prev_driven, self._prev_q, state.q)
 
+    def bind_rate_reference(self, fn: Callable[[RobotState], np.ndarray]) -> None:
+        """Take the rate bound's reference from ``fn`` (the safety layer's, which remembers what finally went
+        out after every rule) instead of this filter's own memory, which then stays unused."""
+        self._rate_reference = fn
+
     def sent(self, cmd: JointCommand) -> None:
-        """Remember the command that finally went out (the rate bound's reference next tick)."""
+        """Remember the command this filter passed (the rate bound's reference next tick, used only when no
+        reference is bound: the filter on its own, in tests and benchmarks)."""
         self._prev_q[:] = cmd.q
         np.greater(cmd.kp, 0.0, out=self._prev_driven)
 

@@ -622,3 +622,35 @@ def test_an_internal_failure_is_a_damp_verdict_not_an_exception(cfg, pm):
     v = f.check(_state(cfg, q), cmd, Mode.RUN)
     assert v.level == Level.DAMP and v.code == "osqp_error" and "solver exploded" in v.message
     np.testing.assert_array_equal(cmd.q, before)
+
+
+def test_in_the_safety_layer_the_filter_steps_from_what_finally_went_out(cfg, pm):
+    """One memory of the last target: the layer binds the filter's rate reference to the rate limit's, which
+    remembers the command after every rule (the filter's own memory is for the filter alone)."""
+    f = OsqpFilter(cfg, pm, time_budget_s=None)
+    layer = SafetyLayer(cfg, [f])
+    st = _state(cfg, cfg.q_default)
+    np.testing.assert_array_equal(f.rate_reference(st), cfg.q_default)  # nothing driven yet: the measured pose
+    q = cfg.q_default.copy()
+    q[3] += 0.2
+    cmd = _cmd(cfg, q)
+    layer.filter(st, cmd, Mode.RUN)
+    np.testing.assert_array_equal(f.rate_reference(st), cmd.q)  # what went out, as the layer's rate limit has it
+    np.testing.assert_array_equal(layer.rate_reference(st), cmd.q)
+
+
+def test_a_run_with_the_filter_walks(tmp_path):
+    """`gvhc run --osqp-filter` end to end in lockstep: the walking policy through the filter stays up in RUN."""
+    from gvhc.deploy.wiring import RunOptions, build_run
+    from tests.conftest import ROOT
+
+    run = build_run(RunOptions(policy=ROOT / "policies" / "unitree_rl_gym_g1.onnx", command=(0.4, 0.0, 0.0),
+                               schedule="stand@0,run@1.5", osqp_filter=True, status=False))
+    try:
+        run.runtime.run(4.0)
+        summary = run.runtime.summary()
+    finally:
+        run.close()
+    f = run.runtime.safety.model_rules[0]
+    assert isinstance(f, OsqpFilter) and f.solves >= 0
+    assert summary["ok"] and not summary["fell"] and summary["final_mode"] == "RUN", summary["exit_reason"]

@@ -295,7 +295,7 @@ def write_scene(run_dir: Path, kappa: float, model: PoseModel, q0: np.ndarray) -
     H, x0, y0 = mesh_heightfield(stl, 0.02)
     hf = write_hfield(run_dir / "scene_motion.hfield", H)
     (run_dir / "scene_motion.xml").write_text(
-        scene_xml([stl], mjcf_path(model.cfg.mjcf), ground, heading, (hf, H, x0, y0, 0.02)))
+        scene_xml([stl], mjcf_path(model.cfg.mjcf), ground, heading, (hf, H, x0, y0, 0.02), base_body=model.cfg.base_body))
 
 
 def _trusted(r: FrameFit, cfg: EstimateConfig) -> bool:
