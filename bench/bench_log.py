@@ -132,7 +132,7 @@ def encoder_cost(slots: int = 40, slot_rows: int = 100) -> tuple[float, float]:
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
     from gvhc.runtime.log_schema import F_BASE, F_FAULT, F_POLICY, F_TEMP, PROTO_CHANNELS, Layout, proto_schema
-    from gvhc.runtime.log_writer import _Encoder
+    from gvhc.runtime.log_child import _Encoder
 
     layout = Layout(N_MOTOR, N_OBS, N_ACTION)
     cols = layout.cols

@@ -29,7 +29,8 @@ from gvhc.runtime.errors import GvhcError, LogFormatError
 from gvhc.runtime.log_info import format_log_info
 from gvhc.runtime.log_reader import MCAP_MAGIC, LogData, decode_protobuf, proto_fields, read_log
 from gvhc.runtime.log_schema import TOPICS, F_BASE, F_FAULT, F_HEIGHT, F_POLICY, F_TEMP, PROTO_CHANNELS, Layout, proto_schema
-from gvhc.runtime.log_writer import McapLogWriter, _McapSink
+from gvhc.runtime.log_child import _McapSink
+from gvhc.runtime.log_writer import McapLogWriter
 from gvhc.runtime.records import BasePose, JointCommand, Mode, RobotState
 
 N_MOTOR, N_OBS, N_ACTION = 29, 47, 12
