@@ -60,6 +60,34 @@ class _Term:
     filled: bool = False
 
 
+def term_dims(cfg: PolicyConfig, n_joints: int) -> dict[str, int]:
+    """The dimension of every observation term the runtime knows, for a policy over ``n_joints`` joints:
+    the one registry of terms. The runtime builds them one tick at a time (ObservationBuilder); training
+    computes them batched and lays them out with :func:`assemble`."""
+    return {"base_ang_vel": 3, "projected_gravity": 3, "velocity_command": 3, "joint_pos_rel": n_joints,
+            "joint_vel": n_joints, "last_action": cfg.n_action, "gait_phase": 2, "motion_joint_pos": n_joints,
+            "motion_joint_vel": n_joints, "motion_anchor_ori_b": 6}
+
+
+def assemble(cfg: PolicyConfig, terms: dict[str, np.ndarray], n_joints: int) -> np.ndarray:
+    """(N, dim) observations from batched term values ``terms`` (name -> (N, d)): cfg's terms in cfg's order,
+    each clipped and scaled as ObservationBuilder does (the same operations). A term with history needs the
+    runtime's circular buffer, which a batched caller does not keep: an error, not a silent mismatch."""
+    dims = term_dims(cfg, n_joints)
+    parts = []
+    for t in cfg.observations:
+        if t.history != 1:
+            raise ConfigError(f"{cfg.source}: observation {t.name}: history {t.history}; batched observations "
+                              f"(training) support history 1 only")
+        v = terms[t.name]
+        if v.shape[-1] != dims[t.name]:
+            raise ConfigError(f"observation {t.name}: {v.shape[-1]} values, the term has {dims[t.name]}")
+        if t.clip is not None:
+            v = np.clip(v, -t.clip, t.clip)
+        parts.append(v * np.asarray(t.scale))
+    return np.concatenate(parts, axis=-1)
+
+
 class ObservationBuilder:
     """Builds the flat float32 observation for one policy.
 
@@ -70,10 +98,7 @@ class ObservationBuilder:
     def __init__(self, cfg: PolicyConfig, motor_ids: np.ndarray, default_q: np.ndarray) -> None:
         self._ids = np.asarray(motor_ids, dtype=np.int64)
         self._default = np.asarray(default_q, dtype=np.float64)
-        n_p, n_a = len(self._ids), cfg.n_action
-        dims = {"base_ang_vel": 3, "projected_gravity": 3, "velocity_command": 3, "joint_pos_rel": n_p,
-                "joint_vel": n_p, "last_action": n_a, "gait_phase": 2, "motion_joint_pos": n_p,
-                "motion_joint_vel": n_p, "motion_anchor_ori_b": 6}
+        dims = term_dims(cfg, len(self._ids))
         self._terms: list[_Term] = []
         for t in cfg.observations:
             dim = dims[t.name]

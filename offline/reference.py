@@ -22,7 +22,7 @@ RUN_DIR/reference.json: the parameters and the repair report.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -68,6 +68,19 @@ class Reference:
     body_ang_vel_w: np.ndarray
     contacts: np.ndarray
     foot_clearance_m: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.joint_pos)
+
+    def select_bodies(self, bodies: tuple[str, ...]) -> Reference:
+        """The same motion with only ``bodies``' trajectories, in that order (names must be in body_names),
+        arrays float64: what the training environment tracks."""
+        idx = [self.body_names.index(b) for b in bodies]
+        f64 = lambda a: np.asarray(a, dtype=np.float64)  # noqa: E731
+        return replace(self, body_names=tuple(bodies), joint_pos=f64(self.joint_pos), joint_vel=f64(self.joint_vel),
+                       body_pos_w=f64(self.body_pos_w[:, idx]), body_quat_w=f64(self.body_quat_w[:, idx]),
+                       body_lin_vel_w=f64(self.body_lin_vel_w[:, idx]), body_ang_vel_w=f64(self.body_ang_vel_w[:, idx]))
 
     def save(self, path: Path) -> None:
         d = asdict(self)

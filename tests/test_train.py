@@ -95,7 +95,7 @@ def test_the_environment_observes_exactly_what_the_runtime_will_feed(run_dir: Pa
             state = RobotState(t=0.0, tick=0, q=p.qpos[i, p.qpos_adr], dq=p.qvel[i, p.dof_adr], tau_est=np.zeros(29),
                                quat_wxyz=p.qpos[i, 3:7], gyro=p.qvel[i, 3:6], acc=np.zeros(3))
             ctx = ObsContext(np.zeros(3), env.action[i].copy(), motion_joint_pos=m.joint_pos[f],
-                             motion_joint_vel=m.joint_vel[f], motion_anchor_quat_wxyz=m.body_quat_w[f, m.anchor])
+                             motion_joint_vel=m.joint_vel[f], motion_anchor_quat_wxyz=m.body_quat_w[f, env.anchor])
             np.testing.assert_allclose(builder.build(state, ctx), obs[i], rtol=1e-6, atol=1e-6)
     finally:
         env.close()
@@ -174,7 +174,7 @@ def test_export_mjlab_writes_what_its_converter_and_loader_read(run_dir: Path, t
 
 def test_stand_goes_to_the_references_first_frame_inside_the_soft_limits() -> None:
     from gvhc.controllers.policy import stand_pose
-    from gvhc.offline.train.motion import MotionData
+    from gvhc.offline.reference import Reference
     from gvhc.offline.train.policy_spec import policy_config_for
 
     robot = load_robot_config("g1_29dof")
@@ -182,9 +182,9 @@ def test_stand_goes_to_the_references_first_frame_inside_the_soft_limits() -> No
     first = robot.q_default.copy()
     first[3] = 0.9  # left knee bent further
     first[18] = 99.0  # left elbow far past its limit
-    motion = MotionData(50.0, robot.joint_names, ("pelvis",), 0, np.tile(first, (T, 1)), np.zeros((T, 29)),
-                        np.zeros((T, 1, 3)), np.tile([1.0, 0, 0, 0], (T, 1, 1)), np.zeros((T, 1, 3)),
-                        np.zeros((T, 1, 3)), "x")
+    motion = Reference(50.0, robot.joint_names, ("pelvis",), (), np.tile(first, (T, 1)), np.zeros((T, 29)),
+                       np.zeros((T, 1, 3)), np.tile([1.0, 0, 0, 0], (T, 1, 1)), np.zeros((T, 1, 3)),
+                       np.zeros((T, 1, 3)), np.zeros((T, 0), bool), np.zeros((T, 0)))
     kp, kd, scale = tracking_drive(robot, 10.0, 2.0, 0.25, "stand")
     cfg = policy_config_for(robot, TrainConfig(), motion, kp, kd, scale)
     q = stand_pose(robot, cfg, first)

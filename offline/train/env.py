@@ -15,13 +15,14 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from gvhc.runtime.observations import anchor_ori_b
+from gvhc.runtime.observations import anchor_ori_b, assemble
 from gvhc.runtime.spatial import quat_conj, quat_mul, quat_to_matrix, yaw_rotate
 from gvhc.runtime.policy_config import PolicyConfig
 from gvhc.robot.config import load_robot_config
 from gvhc.offline.train.config import TrainConfig
 from gvhc.offline.train.gains import tracking_drive
-from gvhc.offline.train.motion import MotionData, load_motion
+from gvhc.offline.reference import Reference
+from gvhc.offline.train.motion import file_sha256, load_motion
 from gvhc.offline.train.policy_spec import policy_config_for
 from gvhc.offline.train.sim_pool import SimPool
 from gvhc.offline.train.tracking import Frame, privileged, rewards, terminated
@@ -47,8 +48,10 @@ class TrackingEnv(VecEnv):
         self.kp, self.kd, self.action_scale = tracking_drive(robot, cfg.natural_freq_hz, cfg.damping_ratio,
                                                              cfg.action_scale_factor, cfg.gains)
         self.default_q = robot.q_default.copy()
-        self.motion: MotionData = load_motion(reference, robot.joint_names, cfg.tracked_bodies, cfg.anchor_body,
-                                              1.0 / cfg.policy_dt)
+        self.motion: Reference = load_motion(reference, robot.joint_names, cfg.tracked_bodies, cfg.anchor_body,
+                                             1.0 / cfg.policy_dt)
+        self.anchor = cfg.tracked_bodies.index(cfg.anchor_body)  # index into the motion's body_names
+        self.motion_sha256 = file_sha256(reference)
         if cfg.tracked_bodies[0] != robot.base_body:
             raise ValueError(f"the first tracked body must be the base body {robot.base_body!r} (the root)")
         self.policy_config: PolicyConfig = policy_config_for(robot, cfg, self.motion, self.kp, self.kd,
@@ -144,7 +147,7 @@ class TrackingEnv(VecEnv):
         return {
             "motion_joint_pos": m.joint_pos[f],
             "motion_joint_vel": m.joint_vel[f],
-            "motion_anchor_ori_b": anchor_ori_b(p.qpos[:, 3:7], m.body_quat_w[f, m.anchor]) + u(r.noise_anchor_ori, (N, 6)),
+            "motion_anchor_ori_b": anchor_ori_b(p.qpos[:, 3:7], m.body_quat_w[f, self.anchor]) + u(r.noise_anchor_ori, (N, 6)),
             "base_ang_vel": p.qvel[:, 3:6] + u(r.noise_ang_vel, (N, 3)),
             "joint_pos_rel": p.qpos[:, p.qpos_adr] - self.default_q + u(r.noise_joint_pos, (N, n)),
             "joint_vel": p.qvel[:, p.dof_adr] + u(r.noise_joint_vel, (N, n)),
@@ -152,20 +155,14 @@ class TrackingEnv(VecEnv):
         }
 
     def _layout(self, terms: dict[str, np.ndarray]) -> np.ndarray:
-        parts = []
-        for t in self.policy_config.observations:
-            v = terms[t.name]
-            if t.clip is not None:
-                v = np.clip(v, -t.clip, t.clip)
-            parts.append(v * np.asarray(t.scale))
-        return np.concatenate(parts, axis=-1)
+        return assemble(self.policy_config, terms, self.num_actions)
 
     def _observations(self) -> TensorDict:
         actor = self._layout(self.actor_terms(noise=True))
         clean = self._layout(self.actor_terms(noise=False))
         R = quat_to_matrix(self.pool.qpos[:, 3:7])
         lin_b = np.einsum("nji,nj->ni", R, self.pool.qvel[:, 0:3])
-        priv = privileged(self.reference_frame(), self.robot_frame(), self.motion.anchor, lin_b)
+        priv = privileged(self.reference_frame(), self.robot_frame(), self.anchor, lin_b)
         f32 = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
         return TensorDict({"actor": f32(actor), "critic": f32(np.concatenate([clean, priv], axis=-1))},
                           batch_size=[self.num_envs])
@@ -195,17 +192,17 @@ class TrackingEnv(VecEnv):
         self.episode_length_buf += 1
         ref, rob = self.reference_frame(), self.robot_frame()
         q = self.pool.qpos[:, self.pool.qpos_adr]
-        terms = rewards(ref, rob, self.motion.anchor, self.action, self.last_action, q, self.q_soft_lo,
+        terms = rewards(ref, rob, self.anchor, self.action, self.last_action, q, self.q_soft_lo,
                         self.q_soft_hi, cfg.rewards)
         reward = sum(terms.values()) * dt  # Isaac Lab's manager-based convention: weights are per second
         # MuJoCo resets a diverged simulation itself (finite, but teleported): its warning counts too
         finite = (np.isfinite(self.pool.qpos).all(axis=1) & np.isfinite(self.pool.qvel).all(axis=1)
                   & ~self.pool.diverged)
-        term = terminated(ref, rob, self.motion.anchor, self.ee, cfg.terminations) | ~finite
+        term = terminated(ref, rob, self.anchor, self.ee, cfg.terminations) | ~finite
         reward = np.where(finite, reward, 0.0)
         timeout = (self.frame >= self.motion.n_frames - 1) | (self.episode_length_buf.numpy() >= self.max_episode_length)
         done = term | timeout
-        err_anchor = np.linalg.norm(ref.body_pos[:, self.motion.anchor] - rob.body_pos[:, self.motion.anchor], axis=-1)
+        err_anchor = np.linalg.norm(ref.body_pos[:, self.anchor] - rob.body_pos[:, self.anchor], axis=-1)
         err_joint = np.abs(q - self.motion.joint_pos[self.frame]).mean(axis=-1)
         log = {f"/reward/{k}": float(v.mean()) for k, v in terms.items()}
         log.update({"/metrics/anchor_pos_error_m": float(err_anchor.mean()),

@@ -11,7 +11,7 @@ import numpy as np
 from gvhc.runtime.policy_config import ActionConfig, MotionConfig, ObsTerm, PolicyConfig
 from gvhc.robot.config import RobotConfig
 from gvhc.offline.train.config import TrainConfig
-from gvhc.offline.train.motion import MotionData
+from gvhc.offline.reference import Reference
 
 # BeyondMimic's actor without state estimation: reference joints, anchor orientation, IMU rate, joints,
 # last action. Nothing needs the robot's world position, which the real G1 does not measure.
@@ -19,7 +19,7 @@ ACTOR_TERMS = ("motion_joint_pos", "motion_joint_vel", "motion_anchor_ori_b", "b
                "joint_vel", "last_action")
 
 
-def policy_config_for(robot: RobotConfig, cfg: TrainConfig, motion: MotionData, kp: np.ndarray, kd: np.ndarray,
+def policy_config_for(robot: RobotConfig, cfg: TrainConfig, motion: Reference, kp: np.ndarray, kd: np.ndarray,
                       action_scale: np.ndarray, name: str = "gvhc_tracking") -> PolicyConfig:
     return PolicyConfig(
         name=name,
@@ -30,6 +30,6 @@ def policy_config_for(robot: RobotConfig, cfg: TrainConfig, motion: MotionData, 
         policy_dt=cfg.policy_dt,
         observations=[ObsTerm(name=t) for t in ACTOR_TERMS],
         action=ActionConfig(scale=[float(x) for x in action_scale]),
-        motion=MotionConfig(anchor_body=cfg.anchor_body, anchor_body_index=motion.anchor,
+        motion=MotionConfig(anchor_body=cfg.anchor_body, anchor_body_index=motion.body_names.index(cfg.anchor_body),
                             n_frames=motion.n_frames),
     )

@@ -63,8 +63,8 @@ def checkpoint_infos(env: TrackingEnv, rsl_cfg: dict) -> dict:
         "rsl_rl": rsl_cfg,
         "obs_dims": {"actor": int(env.get_observations()["actor"].shape[1]),
                      "critic": int(env.get_observations()["critic"].shape[1])},
-        "reference": {"path": str(env.reference_path), "sha256": m.sha256, "fps": m.fps,
-                      "body_names": list(m.body_names), "joint_names": list(m.joint_names), "anchor": m.anchor,
+        "reference": {"path": str(env.reference_path), "sha256": env.motion_sha256, "fps": m.fps,
+                      "body_names": list(m.body_names), "joint_names": list(m.joint_names), "anchor": env.anchor,
                       **{k: getattr(m, k).astype(np.float32) for k in
                          ("joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w")}},
         "scene": str(env.scene_path) if env.scene_path else None,
@@ -101,7 +101,7 @@ def train(run_dir: Path, iterations: int, cfg: TrainConfig = TrainConfig(), *, r
     runner.infos = checkpoint_infos(env, rsl_cfg)
     if resume is not None:
         ck = torch.load(resume, weights_only=False, map_location=device)
-        if ck.get("infos", {}).get("reference", {}).get("sha256") != env.motion.sha256:
+        if ck.get("infos", {}).get("reference", {}).get("sha256") != env.motion_sha256:
             raise TrainError(f"--resume {resume}: trained on another reference than {reference}")
         runner.load(str(resume))
         runner.current_learning_iteration += 1
