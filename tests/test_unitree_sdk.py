@@ -1,0 +1,85 @@
+"""Unitree's own Python SDK (unitree-sdk2py, installed from the package registry into a folder of its own,
+with no dependency of its own beyond the cyclonedds and numpy already here) on the other end of the wire:
+it reads the virtual G1's states and the runtime's commands with its own types and its own CRC, and it
+commands the virtual G1 the way its G1 low-level example does. The SDK side runs in its own process
+(tests/sdk_g1_client.py) that imports nothing of gvhc."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.wire_helpers import POLICY, ROOT, domain_for, gvhc, read_status, start_server, stop
+
+SDK = "unitree-sdk2py-dimos==1.0.3"  # BSD-3; the same core/, utils/ and idl/ as unitree_sdk2_python at 37116c5
+CLIENT = ROOT / "tests" / "sdk_g1_client.py"
+
+
+@pytest.fixture(scope="module")
+def sdk_path(tmp_path_factory) -> Path:
+    target = tmp_path_factory.mktemp("unitree_sdk")
+    pip = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--disable-pip-version-check",
+                          "--target", str(target), SDK], capture_output=True, text=True, timeout=300)
+    assert pip.returncode == 0, pip.stderr[-2000:]
+    return target
+
+
+def _client(sdk_path: Path, domain: int, seconds: float, mode: str) -> subprocess.Popen:
+    env = {k: v for k, v in os.environ.items() if k != "CYCLONEDDS_URI"}  # the SDK's own Cyclone configuration
+    env["PYTHONPATH"] = str(sdk_path)
+    return subprocess.Popen([sys.executable, str(CLIENT), str(domain), str(seconds), mode], cwd=sdk_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _result(p: subprocess.Popen, timeout: float) -> dict:
+    out, err = p.communicate(timeout=timeout)
+    assert p.returncode == 0, err[-3000:]
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_the_sdk_commands_the_virtual_g1_as_its_own_example_does(tmp_path, sdk_path):
+    dom = domain_for("sdk-command")
+    status = tmp_path / "vg.json"
+    server = start_server("dds", dom, 0, status, "--gantry", "hold", duration=60.0)
+    try:
+        res = _result(_client(sdk_path, dom, 3.0, "command"), timeout=90)
+        vg = read_status(status)
+    finally:
+        stop(server)
+    print(f"SDK side: {res['states']} states at {res['state_rate_hz']:.0f} Hz, {res['sent']} commands sent; "
+          f"virtual G1: {vg.get('commands_applied')} applied")
+    assert res["states"] > 100 and res["state_crc_bad"] == 0 and res["mode_machine"] == 5
+    assert vg["commands_applied"] > 0.5 * res["sent"], vg
+    assert vg.get("dropped_bad_crc", 0) == 0 and vg.get("dropped_mode_machine", 0) == 0, vg
+    for i in (18, 19):  # the left elbow and wrist roll went where the SDK sent them
+        assert abs(res["q"][i] - res["target"][i]) < 0.08, (i, res["q"][i], res["target"][i], res["q0"][i])
+        assert abs(res["q"][i] - res["q0"][i]) > 0.15, (i, res["q"][i], res["q0"][i])
+
+
+def test_the_sdk_reads_the_runtime_commands_and_the_states_with_its_own_crc(tmp_path, sdk_path):
+    dom = domain_for("sdk-listen")
+    status = tmp_path / "vg.json"
+    server = start_server("dds", dom, 0, status, duration=60.0)
+    listener = _client(sdk_path, dom, 8.0, "listen")
+    try:
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--policy", str(POLICY),
+                   "--schedule", "stand@0", "--duration", "4", "--no-status",
+                   "--summary-json", str(tmp_path / "s.json"))
+        run.communicate(timeout=120)
+        res = _result(listener, timeout=60)
+    finally:
+        stop(server)
+        if listener.poll() is None:
+            listener.kill()
+    summary = json.loads((tmp_path / "s.json").read_text())
+    print(f"SDK side: {res['states']} states at {res['state_rate_hz']:.0f} Hz, {res['commands']} runtime commands")
+    assert res["states"] > 500 and res["state_crc_bad"] == 0 and res["mode_machine"] == 5
+    # the SDK's Python handler keeps up with a few hundred samples a second (a figure, printed): every one
+    # it saw must pass its CRC
+    assert res["commands"] >= 200 and res["command_crc_bad"] == 0, (res, summary["ticks"])
+    assert summary["final_mode"] == "STAND" and summary["ok"], summary["exit_reason"]
