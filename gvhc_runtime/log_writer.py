@@ -70,13 +70,13 @@ import os
 import struct
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import numpy as np
 
+from gvhc.runtime.child_process import shared_memory, spawn
 from gvhc.runtime.errors import LogFormatError
 from gvhc.runtime.log_schema import (F_BASE, F_FAULT, F_HEIGHT, F_POLICY, F_RECURRENT, F_TEMP, REMOTE_F64,
                                      RESERVED_METADATA, Layout)
@@ -204,38 +204,26 @@ class McapLogWriter:
             out_fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         except OSError as e:
             raise LogFormatError(f"cannot write log {self.path}: {e.strerror}") from e
-        ring_fd = _anonymous_fd()
         ack_r, ack_w = os.pipe()
+        ring_fd = -1
         try:
             _, size = ring_bytes(layout, chunk_ticks, self._ring_chunks)
-            os.ftruncate(ring_fd, size)
-            self._mm = mmap.mmap(ring_fd, size)
-            env = dict(os.environ)
-            # The child must import this package even when the parent found it through sys.path tweaks.
-            root = str(Path(__file__).resolve().parents[1])
-            env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+            ring_fd, self._mm = shared_memory("gvhc-log-ring", size)
             args = [
-                sys.executable, "-m", "gvhc.runtime.log_child",
                 "--out-fd", str(out_fd), "--ring-fd", str(ring_fd), "--ack-fd", str(ack_w),
                 "--n-motor", str(layout.n_motor), "--n-obs", str(layout.n_obs),
                 "--n-action", str(layout.n_action), "--n-recurrent", str(layout.n_recurrent),
                 "--chunk-ticks", str(chunk_ticks), "--ring-chunks", str(self._ring_chunks),
             ]  # fmt: skip
-            # stdout: the child never prints, and must not hold the caller's stdout pipe open; stderr
-            # is inherited so a failing writer is visible.
-            self._proc = subprocess.Popen(
-                args,
-                stdin=subprocess.PIPE,
-                stdout=subprocess.DEVNULL,
-                pass_fds=(out_fd, ring_fd, ack_w),
-                env=env,
-            )
+            # stdin carries the frames; the child never prints
+            self._proc = spawn("gvhc.runtime.log_child", args, (out_fd, ring_fd, ack_w), stdin=subprocess.PIPE)
         except BaseException:
             os.close(ack_r)
             raise
         finally:
             for fd in (out_fd, ring_fd, ack_w):
-                os.close(fd)
+                if fd >= 0:
+                    os.close(fd)
         self._ack_fd = ack_r
         assert self._proc.stdin is not None
         self._stdin_fd = self._proc.stdin.fileno()
@@ -535,14 +523,3 @@ class McapLogWriter:
             self.close()
         except LogFormatError as e:
             print(f"gvhc: {e}", file=sys.stderr)
-
-
-def _anonymous_fd() -> int:
-    """A file descriptor for the shared ring that has no name to leak if both processes are killed."""
-    if hasattr(os, "memfd_create"):
-        return os.memfd_create("gvhc-log-ring", 0)  # not inheritable; pass_fds hands it over
-    with tempfile.TemporaryFile() as f:  # pragma: no cover - non-Linux fallback
-        return os.dup(f.fileno())
-
-
-# ====================================================================== child process

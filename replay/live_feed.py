@@ -26,13 +26,13 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import numpy as np
 
 from gvhc.runtime.errors import ConfigError, GvhcError
+from gvhc.runtime.child_process import shared_memory, spawn
 from gvhc.runtime.log_schema import F_BASE, F_HEIGHT, Layout
 from gvhc.runtime.log_writer import to_json
 from gvhc.runtime.records import BasePose, JointCommand, RobotState
@@ -70,28 +70,24 @@ class LiveFeed:
         self.dropped_events = 0
         self._closed = False
         _, _, size = _sizes(layout)
-        fd = os.memfd_create("gvhc-live-view", 0)  # nameless: nothing to leak if both processes die
         ev_r, ev_w = os.pipe()
         ready_r, ready_w = os.pipe()
+        fd = -1
         try:
-            os.ftruncate(fd, size)
-            self._mm = mmap.mmap(fd, size)
-            env = dict(os.environ)
-            root = str(Path(__file__).resolve().parents[1])
-            env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-            args = [sys.executable, "-m", "gvhc.replay.live_feed", "--mailbox-fd", str(fd), "--event-fd", str(ev_r),
-                    "--ready-fd", str(ready_w), "--robot", robot, "--host", host, "--port", str(port),
-                    "--n-motor", str(layout.n_motor), "--n-obs", str(layout.n_obs),
-                    "--n-action", str(layout.n_action), "--n-recurrent", str(layout.n_recurrent)]
-            self._proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                          pass_fds=(fd, ev_r, ready_w), env=env)
+            fd, self._mm = shared_memory("gvhc-live-view", size)
+            args = ["--mailbox-fd", str(fd), "--event-fd", str(ev_r), "--ready-fd", str(ready_w), "--robot", robot,
+                    "--host", host, "--port", str(port), "--n-motor", str(layout.n_motor),
+                    "--n-obs", str(layout.n_obs), "--n-action", str(layout.n_action),
+                    "--n-recurrent", str(layout.n_recurrent)]
+            self._proc = spawn("gvhc.replay.live_feed", args, (fd, ev_r, ready_w))
         except BaseException:
             for f in (ev_w, ready_r):
                 os.close(f)
             raise
         finally:
             for f in (fd, ev_r, ready_w):
-                os.close(f)
+                if f >= 0:
+                    os.close(f)
         os.set_blocking(ev_w, False)
         self._ev_fd = ev_w
         self._head, self._row, self._pol = _views(self._mm, layout)
