@@ -19,7 +19,8 @@ from gvhc.runtime.errors import GvhcError
 from gvhc.runtime.records import JointCommand, Mode, RobotState
 from gvhc.safety.command_rules import torque_bounds
 from gvhc.safety.layer import SafetyLayer
-from gvhc.safety.osqp_filter import OsqpFilter, QpBuildError, QpContext, QpLayout, RowKind, build_qp, reduce_polygon
+from gvhc.safety.osqp_filter import OsqpFilter
+from gvhc.safety.qp_problem import QpBuildError, QpContext, QpLayout, RowKind, build_qp, reduce_polygon
 from gvhc.robot.pin_model import PinModel
 from gvhc.safety.support import point_in_polygon_margin, support_polygon
 from gvhc.safety.verdict import Level
