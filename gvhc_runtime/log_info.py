@@ -13,7 +13,8 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata, Schema
 
 from gvhc.runtime.errors import LogFormatError
-from gvhc.runtime.log_reader import MCAP_MAGIC, ChunkMessages, RecordStream, decode_messages
+from gvhc.runtime.log_reader import decode_messages
+from gvhc.runtime.mcap_records import MCAP_MAGIC, ChunkMessages, RecordStream
 from gvhc.runtime.log_schema import RESERVED_METADATA
 
 

@@ -27,7 +27,9 @@ from mcap.writer import Writer
 
 from gvhc.runtime.errors import GvhcError, LogFormatError
 from gvhc.runtime.log_info import format_log_info
-from gvhc.runtime.log_reader import MCAP_MAGIC, LogData, decode_protobuf, proto_fields, read_log
+from gvhc.runtime.log_reader import LogData, read_log
+from gvhc.runtime.mcap_records import MCAP_MAGIC
+from gvhc.runtime.proto_decode import decode_protobuf, proto_fields
 from gvhc.runtime.log_schema import TOPICS, F_BASE, F_FAULT, F_HEIGHT, F_POLICY, F_TEMP, PROTO_CHANNELS, Layout, proto_schema
 from gvhc.runtime.log_child import _McapSink
 from gvhc.runtime.log_writer import McapLogWriter
