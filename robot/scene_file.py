@@ -62,10 +62,22 @@ def mesh_heightfield(stl: Path, res_m: float = 0.02) -> tuple[np.ndarray, float,
     import trimesh
 
     lo, hi = trimesh.load(stl).bounds  # not m.mesh_vert: MuJoCo re-centres a mesh on its inertial frame
+    return grid_heights(m, d, lo, hi, res_m, str(stl))
+
+
+MAX_GRID_CELLS = 4_000_000
+
+
+def grid_heights(m, d, lo: np.ndarray, hi: np.ndarray, res_m: float, where: str
+                 ) -> tuple[np.ndarray, float, float]:
+    """(heights (nrow, ncol) [m] >= 0, x0, y0): the surfaces of a compiled MuJoCo scene under vertical rays
+    every ``res_m`` over the box lo..hi (3,) [m], row i at y0 + i res_m, column j at x0 + j res_m; 0 where no
+    geometry is hit (the floor). The one way a height field is sampled from a scene (the scene file's, gvhc
+    check's terrain)."""
     xs = np.arange(lo[0], hi[0] + 0.5 * res_m, res_m)
     ys = np.arange(lo[1], hi[1] + 0.5 * res_m, res_m)
-    if len(xs) * len(ys) > 4_000_000:
-        raise ConfigError(f"{stl}: {hi[0] - lo[0]:.1f} x {hi[1] - lo[1]:.1f} m is too large for a {res_m} m grid")
+    if len(xs) * len(ys) > MAX_GRID_CELLS:
+        raise ConfigError(f"{where}: {hi[0] - lo[0]:.1f} x {hi[1] - lo[1]:.1f} m is too large for a {res_m} m grid")
     return np.clip(ray_heights(m, d, xs, ys, float(hi[2]) + 0.1), 0.0, None), float(xs[0]), float(ys[0])
 
 

@@ -79,16 +79,10 @@ def sample_scene(scene_xml: Path, res_m: float = 0.02) -> Heightfield:
         lo, hi = np.minimum(lo, corners.min(0)), np.maximum(hi, corners.max(0))
     if not np.all(np.isfinite(lo)) or hi[2] <= 0.0:
         raise TerrainError(f"--scene {scene_xml}: its geometry lies entirely below the floor (z <= 0)")
-    xs = np.arange(lo[0], hi[0] + 0.5 * res_m, res_m)
-    ys = np.arange(lo[1], hi[1] + 0.5 * res_m, res_m)
-    if len(xs) * len(ys) > 4_000_000:
-        raise TerrainError(f"--scene {scene_xml}: {hi[0] - lo[0]:.1f} x {hi[1] - lo[1]:.1f} m is too large "
-                           f"to sample at {res_m} m")
-    from gvhc.robot.scene_file import ray_heights
+    from gvhc.robot.scene_file import grid_heights
 
-    H = ray_heights(m, d, xs, ys, float(hi[2]) + 0.1)
-    return Heightfield(np.clip(H, 0.0, None), float(xs[0]), float(ys[0]), res_m, str(scene_xml),
-                       scene.start_pos.copy(), scene.start_quat.copy())
+    H, x0, y0 = grid_heights(m, d, lo, hi, res_m, f"--scene {scene_xml}")
+    return Heightfield(H, x0, y0, res_m, str(scene_xml), scene.start_pos.copy(), scene.start_quat.copy())
 
 
 def add_to_spec(spec: mujoco.MjSpec, hf: Heightfield, friction: float = 1.0) -> None:
