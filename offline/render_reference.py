@@ -51,7 +51,8 @@ def scene_model(stl: Path, width: int, height: int, robot: str = "g1_29dof"):
     return model, adr
 
 
-def render(run_dir: Path, out: Path, max_height: int = 480, progress: Callable[[str], None] = print) -> Path:
+def render(run_dir: Path, out: Path, max_height: int = 480, progress: Callable[[str], None] = print,
+           robot: str = "g1_29dof") -> Path:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import imageio.v2 as iio
     import mujoco
@@ -66,13 +67,13 @@ def render(run_dir: Path, out: Path, max_height: int = 480, progress: Callable[[
     H0, W0 = frames[0].shape[:2]
     scale = min(1.0, max_height / H0)
     H, W = int(round(H0 * scale)) // 2 * 2, int(round(W0 * scale)) // 2 * 2
-    model, adr = scene_model(run_dir / "scene_motion.stl", W, H)
+    model, adr = scene_model(run_dir / "scene_motion.stl", W, H, robot)
     data = mujoco.MjData(model)
     cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "ref")
     Tw = rd.T_world_cam()
     Tw[:, :3, :] *= motion.world_scale  # cameras in the motion's world
     K = rd.K
-    root = ref.body_names.index("pelvis")
+    root = ref.body_names.index(load_robot_config(robot).base_body)
     renderer = mujoco.Renderer(model, H, W)
     writer = iio.get_writer(out, fps=motion.fps, codec="libx264", quality=7, macro_block_size=2)
     cv_from_mj = np.diag([1.0, -1.0, -1.0])

@@ -44,14 +44,17 @@ linear velocity, which the real G1 does not measure, and carries no gvhc_policy_
 """
 
 
-def export_mjlab(run_dir: Path, out: Path, name: str | None = None) -> Path:
+def export_mjlab(run_dir: Path, out: Path, name: str | None = None, robot: str = "g1_29dof") -> Path:
+    from gvhc.robot.config import load_robot_config
+
     run_dir, out = Path(run_dir), Path(out)
     src = run_dir / "reference.npz"
     ref = Reference.load(src)
-    if "pelvis" not in ref.body_names:
-        raise GvhcError(f"{src}: no pelvis trajectory: the base pose is needed for motion.csv")
+    base = load_robot_config(robot).base_body
+    if base not in ref.body_names:
+        raise GvhcError(f"{src}: no {base} trajectory: the base pose is needed for motion.csv")
     out.mkdir(parents=True, exist_ok=True)
-    root = ref.body_names.index("pelvis")
+    root = ref.body_names.index(base)
     quat_xyzw = ref.body_quat_w[:, root][:, [1, 2, 3, 0]]
     rows = np.concatenate([ref.body_pos_w[:, root], quat_xyzw, ref.joint_pos], axis=1)
     np.savetxt(out / "motion.csv", rows, delimiter=",", fmt="%.9g")
