@@ -20,7 +20,7 @@ import numpy as np
 
 from gvhc.runtime.contracts import Bridge
 from gvhc.runtime.errors import ConfigError
-from gvhc.runtime.contracts import Operator, TickLog
+from gvhc.runtime.contracts import Operator, SimBridge, TickLog
 from gvhc.runtime.loop import Runtime
 from gvhc.runtime.onnx_policy import OnnxPolicy
 from gvhc.runtime.policy_config import PolicyConfig, load_policy_config
@@ -117,12 +117,19 @@ class Run:
 
     robot: RobotConfig
     runtime: Runtime
-    bridge: object
+    bridge: Bridge  # the bridge the run opened (the loop's may wrap it: wrap_bridge)
     policy_cfg: PolicyConfig | None
     log: object | None
     closers: list = field(default_factory=list)  # other things the run opened (an operator's session)
     follower: object | None = None  # the path follower of --follow (its summary() goes into the run's)
     policy_controller: object | None = None  # RUN's PolicyController, when a policy was given
+
+    @property
+    def sim(self) -> SimBridge:
+        """The opened bridge as the simulator it is (model, data, reset, ...); an error for a wire bridge."""
+        if not isinstance(self.bridge, SimBridge):
+            raise ConfigError(f"this run's bridge ({type(self.bridge).__name__}) is not a simulator")
+        return self.bridge
 
     def close(self, summary: dict | None = None) -> None:
         try:

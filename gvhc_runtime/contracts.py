@@ -58,6 +58,7 @@ class Bridge(Protocol):
         ...
 
 
+@runtime_checkable
 class SimBridge(Bridge, Protocol):
     """A simulated robot's extras, for tools that perturb or inspect the simulation (fault injection,
     ``gvhc check``, the synthetic renderer): never used by the loop. The MuJoCo bridge has them; a

@@ -39,7 +39,7 @@ def test_a_test_builds_the_run_the_cli_builds(tmp_path):
     path, cfg = _trained_implicit(tmp_path)
     run = build_run(RunOptions(policy=path, policy_config=cfg, duration_s=1.0, status=False))
     try:
-        assert run.bridge.opts.pd_model == "implicit"
+        assert run.sim.opts.pd_model == "implicit"
     finally:
         run.close()
     log = tmp_path / "cli.mcap"

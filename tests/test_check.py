@@ -161,13 +161,13 @@ def test_terrain_from_a_scene_file(spec, g1_cfg, tmp_path):
     run = build_run(RunOptions(policy=POLICY))
     try:
         install(run.bridge, hf)
-        m, d = run.bridge.model, run.bridge.data
+        m, d = run.sim.model, run.sim.data
         mujoco.mj_forward(m, d)
         gid = np.zeros(1, dtype=np.int32)
         for (x, y), h in (((1.2, -0.2), 0.1), ((0.8, 1.0), 0.0), ((1.35, 0.05), 0.1)):
             dist = mujoco.mj_ray(m, d, np.array([x, y, 1.0]), np.array([0.0, 0.0, -1.0]), None, True, -1, gid)
             assert abs((1.0 - dist) - h) < 2e-3
-        run.bridge.reset()
+        run.sim.reset()
         z_flat = float(d.qpos[2])
         stand_on(run.bridge, hf)
         assert np.allclose(d.qpos[0:2], [0.1, -0.05]) and np.allclose(d.qpos[3:7], start_quat)

@@ -81,7 +81,8 @@ async def _render(url: str, profile: Path) -> tuple[list, str, bytes]:
             pages = [t for t in (await cdp.call("Target.getTargets"))["targetInfos"] if t["type"] == "page"]
             cdp.session = (await cdp.call("Target.attachToTarget", {"targetId": pages[0]["targetId"],
                                                                      "flatten": True}))["sessionId"]
-            while await cdp.eval("document.readyState") != "complete":
+            # the first page target can still be about:blank (also "complete") while the file loads
+            while (await cdp.eval("location.href") != url or await cdp.eval("document.readyState") != "complete"):
                 assert time.monotonic() < deadline, "the page did not finish loading"
                 await asyncio.sleep(0.1)
             images = json.loads(await cdp.eval(

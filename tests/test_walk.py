@@ -55,5 +55,5 @@ def test_real_time_mode_keeps_the_schedule(g1_onnx):
     # physics catches up with the clock)
     last = st.ticks - 1
     expected = st.t_sched[last] + st.lateness_s[last] - st.lateness_s[0]
-    assert abs(run.bridge.sim_time - expected) < 0.0045, (run.bridge.sim_time, expected)
-    assert run.bridge.sim_time > 0.998 - 0.0045
+    assert abs(run.sim.sim_time - expected) < 0.0045, (run.sim.sim_time, expected)
+    assert run.sim.sim_time > 0.998 - 0.0045
