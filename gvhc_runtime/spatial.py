@@ -15,7 +15,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -94,6 +93,8 @@ def tilt(quat_wxyz: np.ndarray) -> np.ndarray:
 
 def quat_from_rotvec(r: np.ndarray) -> np.ndarray:
     """wxyz quaternion(s) (..., 4) of rotation vectors r (..., 3) [rad]."""
+    from scipy.spatial.transform import Rotation  # here, not at import: the runtime never loads scipy.spatial
+
     return Rotation.from_rotvec(np.asarray(r, dtype=np.float64)).as_quat(scalar_first=True)
 
 
