@@ -56,6 +56,8 @@ class G1Bridge:
         self._gt: BasePose | None = None
         self.mode_machine: int | None = None  # from the robot's state; no command goes out before it is known
         self.bad_crc = 0
+        self.zero_crc = 0  # of bad_crc: states whose crc word is 0 (a simulator that leaves it unset)
+        self.rejected_mode_machine: int | None = None  # what the last dropped state reported
         self.states = 0
         self.sent = 0
         self._last: bytes | None = None  # the last accepted LowState_ sample
@@ -84,6 +86,8 @@ class G1Bridge:
             return None
         if info.crc_ok is False:
             self.bad_crc += 1
+            self.zero_crc += info.crc == 0
+            self.rejected_mode_machine = info.mode_machine
             return None
         self.states += 1
         self._last = data

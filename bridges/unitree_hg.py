@@ -602,12 +602,14 @@ class LowCmdInfo(NamedTuple):
 
 class LowStateInfo(NamedTuple):
     """What LowStateCodec.decode_into read besides the state. crc_ok: the crc matched (None: not
-    checked); on False the state was left untouched."""
+    checked); on False the state was left untouched. crc: the sample's crc word (0 from a simulator that
+    leaves it unset)."""
 
     crc_ok: bool | None
     mode_machine: int
     mode_pr: int
     tick: int
+    crc: int = -1
 
 
 def _u8(v: int, name: str, where: str) -> int:
@@ -832,7 +834,7 @@ class LowStateCodec:
         if check_crc:
             ok = _lowstate_crc(rx) == int(w[-1])
             if not ok:
-                return LowStateInfo(False, (w3 >> 8) & 0xFF, w3 & 0xFF, tick)
+                return LowStateInfo(False, (w3 >> 8) & 0xFF, w3 & 0xFF, tick, int(w[-1]))
         f, mf = rx.f, self._rx_motf
         own = self._own
         if own and out.q is own[0] and out.dq is own[1] and out.tau_est is own[2] and out.quat_wxyz is own[3] \

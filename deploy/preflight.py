@@ -64,21 +64,40 @@ def preflight(bridge, robot: RobotConfig, *, rate_hz: float = 500.0, window_s: f
     foreign += bridge.foreign_publishers_seen()
     expected = rate_hz * window_s
     # 70 %: a healthy stream on a loaded host loses some samples; a dead or throttled one loses most
+    zero = getattr(bridge, "zero_crc", 0)
+    crc_note = f"{bridge.bad_crc} bad CRC" + (f" ({zero} with crc 0)" if zero else "")
     rep.checks.append(("state rate", states >= 0.7 * expected,
-                       f"{states / window_s:.0f} Hz fresh states (expected {rate_hz:.0f} Hz), {bridge.bad_crc} bad CRC"))
-    mm = bridge.mode_machine
-    rep.checks.append(("mode_machine", mm == robot.mode_machine,
-                       f"robot reports {mm}, config {robot.name} expects {robot.mode_machine}"))
+                       f"{states / window_s:.0f} Hz fresh states (expected {rate_hz:.0f} Hz), {crc_note}"))
+    rep.checks.append(("mode_machine", bridge.mode_machine == robot.mode_machine,
+                       _mode_machine_detail(bridge, robot, zero)))
     if last is not None:
         v = StateSanity(robot).check(last) or FallDetector(robot).check(last)
         rep.checks.append(("state sanity", v is None, "IMU and joints sane, inside limits" if v is None else v.message))
     else:
-        rep.checks.append(("state sanity", False, "no state received"))
+        rep.checks.append(("state sanity", False, "no state with a valid CRC" if bridge.bad_crc else "no state received"))
     rep.checks.append(("rt/lowcmd", foreign == 0, "no other publisher" if foreign == 0 else
                        f"{foreign} command(s) from another publisher: something else is commanding the robot"))
     if need_remote:
         rep.checks.append(("remote", remote_alive, "remote alive" if remote_alive else "remote bytes all zero"))
     return rep
+
+
+SIMULATOR_HINT = ("as Unitree's Python simulator unitree_mujoco sends: CRC 0, tick 0, mode_machine 0; a G1 reports "
+                  "5, or 4 for 23 DoF, with a valid CRC")
+
+
+def _mode_machine_detail(bridge, robot: RobotConfig, zero_crc: int) -> str:
+    """What the pre-flight says of mode_machine: what the robot reports, or why nothing was read."""
+    mm = bridge.mode_machine
+    if mm is None:
+        if zero_crc:
+            return (f"no state with a valid CRC: {zero_crc} had crc 0 and reported mode_machine "
+                    f"{getattr(bridge, 'rejected_mode_machine', None)} ({SIMULATOR_HINT}); not a G1")
+        if bridge.bad_crc:
+            return f"no state with a valid CRC ({bridge.bad_crc} dropped for a wrong crc)"
+        return "no state received"
+    detail = f"robot reports {mm}, config {robot.name} expects {robot.mode_machine}"
+    return detail + (f" (0 is what a simulator that does not set it sends, {SIMULATOR_HINT})" if mm == 0 else "")
 
 
 def require_preflight(bridge, robot: RobotConfig, *, print_fn=print, **kw) -> PreflightReport:

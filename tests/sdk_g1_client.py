@@ -5,6 +5,8 @@ program sees. ``python sdk_g1_client.py DOMAIN SECONDS MODE``:
   listen   subscribe rt/lowstate and rt/lowcmd with the SDK's types, check every sample's CRC with its CRC
   command  the SDK's low-level example pattern: hold the pose of the first state, move the left elbow and the
            left wrist roll to new targets, 500 Hz, mode_machine echoed from the state, CRC set
+  simulate publish rt/lowstate as Unitree's Python simulator (unitree_mujoco's bridge) does: the SDK's default
+           LowState_ with the joints and IMU filled, crc, tick and mode_machine left 0, every 4 ms
 Prints one JSON line of counts, rates and the final joint positions.
 """
 
@@ -16,7 +18,7 @@ import threading
 import time
 
 from unitree_sdk2py.core.channel import ChannelFactoryInitialize, ChannelPublisher, ChannelSubscriber
-from unitree_sdk2py.idl.default import unitree_hg_msg_dds__LowCmd_
+from unitree_sdk2py.idl.default import unitree_hg_msg_dds__LowCmd_, unitree_hg_msg_dds__LowState_
 from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_, LowState_
 from unitree_sdk2py.utils.crc import CRC
 
@@ -48,8 +50,21 @@ def main() -> None:
             seen["commands"] += 1
             seen["command_crc_bad"] += crc.Crc(msg) != msg.crc
 
-    ChannelSubscriber("rt/lowstate", LowState_).Init(on_state, 10)
     out: dict = {}
+    if mode == "simulate":
+        pub = ChannelPublisher("rt/lowstate", LowState_)
+        pub.Init()
+        msg = unitree_hg_msg_dds__LowState_()
+        msg.imu_state.quaternion = [1.0, 0.0, 0.0, 0.0]
+        msg.imu_state.accelerometer = [0.0, 0.0, 9.81]
+        sent, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            pub.Write(msg)
+            sent += 1
+            time.sleep(max(0.0, t0 + sent * 0.004 - time.monotonic()))
+        print(json.dumps({"sent": sent}))
+        return
+    ChannelSubscriber("rt/lowstate", LowState_).Init(on_state, 10)
     if mode == "listen":
         ChannelSubscriber("rt/lowcmd", LowCmd_).Init(on_command, 10)
         time.sleep(seconds)

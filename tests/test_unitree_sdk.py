@@ -83,3 +83,19 @@ def test_the_sdk_reads_the_runtime_commands_and_the_states_with_its_own_crc(tmp_
     # it saw must pass its CRC
     assert res["commands"] >= 200 and res["command_crc_bad"] == 0, (res, summary["ticks"])
     assert summary["final_mode"] == "STAND" and summary["ok"], summary["exit_reason"]
+
+
+def test_the_pre_flight_names_a_simulator_that_leaves_crc_and_mode_machine_zero(tmp_path, sdk_path):
+    """States as unitree_mujoco's bridge publishes them (the SDK's own LowState_, crc/tick/mode_machine 0):
+    the pre-flight refuses to arm and says what it saw, instead of "robot reports None"."""
+    dom = domain_for("sdk-simulator")
+    sim = _client(sdk_path, dom, 12.0, "simulate")
+    try:
+        run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "2", "--schedule", "stand@0")
+        _, err = run.communicate(timeout=60)
+    finally:
+        sim.kill()
+        sim.communicate()
+    assert run.returncode == 2, err[-2000:]
+    assert "had crc 0" in err and "unitree_mujoco" in err and "not a G1" in err, err[-2000:]
+    assert "robot reports None" not in err
