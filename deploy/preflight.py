@@ -32,7 +32,8 @@ class PreflightReport:
 def preflight(bridge, robot: RobotConfig, *, rate_hz: float = 500.0, window_s: float = 0.5,
               need_remote: bool = False, discovery_s: float = 3.0, realtime: dict | None = None,
               require_realtime: bool = False) -> PreflightReport:
-    """bridge: a G1Bridge (read(), mode_machine, bad_crc, foreign_publishers_seen()).
+    """bridge: a G1Bridge (read(), mode_machine, bad_crc, zero_crc, rejected_mode_machine,
+    foreign_publishers_seen()).
 
     Waits up to discovery_s for a first state (DDS discovery takes a few hundred ms), then listens for
     window_s and judges what it heard. realtime: the scheduling this process obtained
@@ -64,7 +65,7 @@ def preflight(bridge, robot: RobotConfig, *, rate_hz: float = 500.0, window_s: f
     foreign += bridge.foreign_publishers_seen()
     expected = rate_hz * window_s
     # 70 %: a healthy stream on a loaded host loses some samples; a dead or throttled one loses most
-    zero = getattr(bridge, "zero_crc", 0)
+    zero = bridge.zero_crc
     crc_note = f"{bridge.bad_crc} bad CRC" + (f" ({zero} with crc 0)" if zero else "")
     rep.checks.append(("state rate", states >= 0.7 * expected,
                        f"{states / window_s:.0f} Hz fresh states (expected {rate_hz:.0f} Hz), {crc_note}"))
@@ -92,7 +93,7 @@ def _mode_machine_detail(bridge, robot: RobotConfig, zero_crc: int) -> str:
     if mm is None:
         if zero_crc:
             return (f"no state with a valid CRC: {zero_crc} had crc 0 and reported mode_machine "
-                    f"{getattr(bridge, 'rejected_mode_machine', None)} ({SIMULATOR_HINT}); not a G1")
+                    f"{bridge.rejected_mode_machine} ({SIMULATOR_HINT}); not a G1")
         if bridge.bad_crc:
             return f"no state with a valid CRC ({bridge.bad_crc} dropped for a wrong crc)"
         return "no state received"

@@ -11,16 +11,17 @@ user gets; nothing patches the finished Runtime. The seams (ARCHITECTURE.md):
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from gvhc.runtime.contracts import Bridge
+from gvhc.runtime.contracts import Bridge, Operator, SimBridge, TickLog
 from gvhc.runtime.errors import ConfigError
-from gvhc.runtime.contracts import Operator, SimBridge, TickLog
 from gvhc.runtime.loop import Runtime
 from gvhc.runtime.onnx_policy import OnnxPolicy
 from gvhc.runtime.policy_config import PolicyConfig, load_policy_config
@@ -144,9 +145,6 @@ class Run:
 def resolved(opts: RunOptions) -> RunOptions:
     """``opts`` with every default that depends on the rest filled in: what the run, its log metadata and
     a replay of it see (the same for gvhc run, a test and gvhc check)."""
-    import dataclasses
-    import sys
-
     pd_model = opts.pd_model
     if pd_model is None:
         pd_model = "explicit"
@@ -341,8 +339,6 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
             if bridge.publish:
                 checks.append(_foreign_publisher_check(bridge, damp=w.foreign_publisher == "damp"))
             if bridge.publish:
-                import sys
-
                 from gvhc.deploy.preflight import require_preflight
 
                 require_preflight(bridge, robot, need_remote=opts.operator == "remote",
@@ -373,8 +369,6 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
             tick_log = McapLogWriter(opts.log, n_motor=robot.n, n_obs=n_obs, n_action=n_act, metadata=meta,
                                 n_recurrent=policy.n_recurrent if policy else 0)
         if opts.live is not None:
-            import sys
-
             from gvhc.runtime.log_schema import Layout
             from gvhc.replay.live_feed import LiveFeed
             from gvhc.replay.live_view import parse_endpoint

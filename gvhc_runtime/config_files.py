@@ -42,12 +42,16 @@ def load_yaml(path: Path) -> dict:
     return data
 
 
-def load_validated(path: Path, model: type[M]) -> M:
-    """A YAML file validated by ``model``; every problem named by file and key. The result remembers its
-    file in ``source``."""
-    data = load_yaml(path)
+def validated(data: dict, model: type[M], path: Path) -> M:
+    """``data`` (read from ``path``) validated by ``model``; every problem named by file and key. The result
+    remembers its file in ``source``."""
     try:
         cfg = model.model_validate(data)
     except ValidationError as e:
         raise ConfigError(format_validation_error(path, e)) from None
     return cfg.model_copy(update={"source": path})
+
+
+def load_validated(path: Path, model: type[M]) -> M:
+    """A YAML file validated by ``model`` (:func:`validated`)."""
+    return validated(load_yaml(path), model, path)

@@ -12,9 +12,9 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from gvhc.runtime.config_files import format_validation_error, load_yaml
+from gvhc.runtime.config_files import load_yaml, validated
 from gvhc.runtime.errors import ConfigError
 
 CONFIG_ROOT = Path(__file__).resolve().parents[1] / "configs"
@@ -246,10 +246,5 @@ def load_robot_config(name_or_path: str | Path) -> RobotConfig:
     """Load and validate a robot config by name (``g1_29dof``) or path. A config may start from another
     (``extends: g1_29dof``) and give only what differs; problems are named by the file that was asked for."""
     path = resolve_robot_path(name_or_path)
-    data = _robot_data(path)
-    try:
-        cfg = RobotConfig.model_validate(data)
-    except ValidationError as e:
-        raise ConfigError(format_validation_error(path, e)) from None
-    return cfg.model_copy(update={"source": path})
+    return validated(_robot_data(path), RobotConfig, path)
 

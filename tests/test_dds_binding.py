@@ -22,7 +22,7 @@ import pytest
 
 from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, LowCmd_, make_lowcmd
 from gvhc.runtime.records import JointCommand
-from tests.wire_helpers import ROOT, domain_for, free_port, gvhc, start_server, stop, transport_args
+from tests.wire_helpers import ROOT, domain_for, free_port, gvhc, start_server, stop, transport_args, until
 
 needs_ss = pytest.mark.skipif(shutil.which("ss") is None, reason="needs ss (iproute2) to list sockets")
 
@@ -122,16 +122,6 @@ def test_the_loopback_profile_meets_an_sdk_style_cyclone_on_lo(tmp_path):
     assert int(peer.stdout.split()[-1]) >= 200, peer.stdout  # states with a valid CRC
 
 
-def _until(fn, timeout_s: float = 10.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = fn()
-        if v:
-            return v
-        time.sleep(0.01)
-    return fn()
-
-
 def _check_foreign_publisher(bridge, send_foreign, expected: str) -> None:
     cmd = JointCommand.zero_torque(bridge.robot.n)
     bridge.mode_machine = 5  # as if read from a state: the bridge may now publish
@@ -139,7 +129,7 @@ def _check_foreign_publisher(bridge, send_foreign, expected: str) -> None:
         bridge.write(cmd)
         time.sleep(0.002)
     assert bridge.foreign_publisher() is None and bridge.foreign_publishers_seen() == 0
-    got = _until(lambda: (send_foreign(), bridge.foreign_publisher())[1])
+    got = until(lambda: (send_foreign(), bridge.foreign_publisher())[1])
     assert got and got["writer"] == expected and got["writers"] == [expected] and got["samples"] >= 1, got
     time.sleep(0.05)
     rest = bridge.foreign_publisher()  # what came since; then nothing
@@ -179,7 +169,7 @@ def test_foreign_publisher_over_zenoh_names_the_writer_or_says_it_cannot(g1_cfg)
         data = make_lowcmd(JointCommand.zero_torque(g1_cfg.n), mode_machine=5).serialize()
         put = other_side.publisher_bytes(TOPIC_LOWCMD, LowCmd_)  # attaches its source info
         zid = str(other_side._session.zid())
-        got = _until(lambda: (put(data), bridge.foreign_publisher())[1])
+        got = until(lambda: (put(data), bridge.foreign_publisher())[1])
         assert got["writer"].startswith(f"zenoh:{zid}/"), got  # the session and the publisher's entity id
         time.sleep(0.05)
         bridge.foreign_publisher()

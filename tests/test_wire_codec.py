@@ -27,6 +27,7 @@ from gvhc.bridges.sim_messages import GroundTruth_, ground_truth_from_cdr, groun
 from gvhc.runtime.errors import BridgeError, ConfigError
 from gvhc.runtime.records import BasePose, JointCommand, RobotState
 from gvhc.runtime.spatial import quat_to_rpy
+from tests.wire_helpers import until
 
 FAST = settings(max_examples=40, deadline=None)
 N35 = 35
@@ -385,16 +386,6 @@ def _domain(offset: int) -> int:
     return 100 + (os.getpid() + offset) % 100  # per pytest process, apart from test_unitree_hg's
 
 
-def _until(fn, timeout_s: float = 10.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = fn()
-        if v:
-            return v
-        time.sleep(0.01)
-    return fn()
-
-
 def test_dds_bytes_path_is_the_object_path_on_the_wire(monkeypatch: pytest.MonkeyPatch) -> None:
     """Bytes written raw arrive as the same LowCmd_ object; objects written arrive as the same bytes."""
     monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK_XML)
@@ -409,10 +400,10 @@ def test_dds_bytes_path_is_the_object_path_on_the_wire(monkeypatch: pytest.Monke
         rng = np.random.default_rng(10)
         cmd = JointCommand.from_packed(rng.standard_normal((5, 29)))
         view = hg.LowCmdCodec(29).encode(cmd, mode_machine=5)
-        got = _until(lambda: (raw_pub(view), obj_sub.take())[1])
+        got = until(lambda: (raw_pub(view), obj_sub.take())[1])
         assert got == hg.make_lowcmd(cmd, mode_machine=5) and hg.crc_ok(got)
         state_msg = random_lowstate(rng, True)
-        data = _until(lambda: (obj_pub(state_msg), raw_sub.take())[1])
+        data = until(lambda: (obj_pub(state_msg), raw_sub.take())[1])
         assert data == generic(state_msg)
         assert obj_sub.invalid == raw_sub.invalid == 0
     finally:
@@ -437,16 +428,16 @@ def test_dds_invalid_samples_are_skipped_and_counted(monkeypatch: pytest.MonkeyP
         codec = hg.LowStateCodec(g1_cfg.n)
         sent = random_state(np.random.default_rng(11), g1_cfg.n)
         view = codec.encode(sent, mode_machine=g1_cfg.mode_machine, tick=7)
-        state = _until(lambda: (pub(view), bridge.read())[1])
+        state = until(lambda: (pub(view), bridge.read())[1])
         assert state is not None and state.tick == 7 and bridge.mode_machine == g1_cfg.mode_machine
         np.testing.assert_array_equal(state.q, np.float32(sent.q))
-        assert _until(lambda: (pub(view), obj_sub.take())[1]) is not None
+        assert until(lambda: (pub(view), obj_sub.take())[1]) is not None
         # the bridge's command: the codec's bytes, every unlocked motor on
         cmd = JointCommand.from_packed(np.random.default_rng(12).standard_normal((5, g1_cfg.n)))
-        got = _until(lambda: (bridge.write(cmd), cmd_sub.take())[1])
+        got = until(lambda: (bridge.write(cmd), cmd_sub.take())[1])
         assert got == hg.make_lowcmd(cmd, mode_machine=g1_cfg.mode_machine, enabled=~g1_cfg.locked_mask).serialize()
         # one state object, refilled in place
-        again = _until(lambda: (pub(codec.encode(sent, mode_machine=g1_cfg.mode_machine, tick=8)), bridge.read())[1])
+        again = until(lambda: (pub(codec.encode(sent, mode_machine=g1_cfg.mode_machine, tick=8)), bridge.read())[1])
         assert again is state and state.tick == 8
         while bridge.read() is not None or obj_sub.take() is not None:
             pass
@@ -458,7 +449,7 @@ def test_dds_invalid_samples_are_skipped_and_counted(monkeypatch: pytest.MonkeyP
             reads.extend((bridge.read(), obj_sub.take()))
             return bridge.invalid_samples >= 1 and obj_sub.invalid >= 1
 
-        assert _until(both_saw_it)
+        assert until(both_saw_it)
         assert all(r is None for r in reads) and bridge.bad_crc == 0
         assert state.tick == 8  # a read() that returned None left the state as it was
     finally:
@@ -480,9 +471,9 @@ def test_g1_bridge_drops_bad_crc_and_garbage(monkeypatch: pytest.MonkeyPatch, g1
         bad = bytearray(good)
         bad[100] ^= 1
         reads = []
-        assert _until(lambda: (pub(bad), reads.append(bridge.read()), bridge.bad_crc)[2] >= 1)
+        assert until(lambda: (pub(bad), reads.append(bridge.read()), bridge.bad_crc)[2] >= 1)
         assert bridge.states == 0 and bridge.mode_machine is None and not any(reads)
-        state = _until(lambda: (pub(good), bridge.read())[1])
+        state = until(lambda: (pub(good), bridge.read())[1])
         assert state.tick == 1 and bridge.last_msg == hg.LowState_.deserialize(good)
         bridge.write(JointCommand.zero_torque(g1_cfg.n))  # publish=False: nothing, no error
         assert bridge.sent == 0
@@ -508,11 +499,11 @@ def test_zenoh_bytes_path() -> None:
         codec = hg.LowCmdCodec(29)
         view = codec.encode(JointCommand.zero_torque(29), mode_machine=5)  # a memoryview: zenoh needs bytes
         first = bytes(view)
-        data = _until(lambda: (pub(view), raw_sub.take())[1])
+        data = until(lambda: (pub(view), raw_sub.take())[1])
         codec.encode(JointCommand.from_packed(np.ones((5, 29))), mode_machine=5)  # the buffer is reused
         assert data == first and raw_sub.invalid == 0
         msg = random_lowstate(np.random.default_rng(13), True)
-        got = _until(lambda: (spub(generic(msg)), obj_sub.take())[1])
+        got = until(lambda: (spub(generic(msg)), obj_sub.take())[1])
         assert got == msg
     finally:
         a.close()

@@ -51,6 +51,17 @@ def start_server(kind: str, domain: int, port: int, status: Path, *extra: str, d
     return p
 
 
+def until(fn, timeout_s: float = 10.0):
+    """fn()'s first truthy value, polled every 10 ms for up to timeout_s; then its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = fn()
+        if v:
+            return v
+        time.sleep(0.01)
+    return fn()
+
+
 def read_status(status: Path) -> dict:
     for _ in range(20):
         try:
