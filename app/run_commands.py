@@ -37,11 +37,13 @@ def cmd_run(a: argparse.Namespace) -> int:
                        connect=tuple(a.connect or ()), arm=a.arm, observe=a.observe, shadow=a.shadow,
                        check_crc=not a.no_crc_check, sim_ground_truth=a.sim_ground_truth,
                        foreign_publisher=a.foreign_publisher,
-                       preflight_rate_hz=a.preflight_rate_hz)
+                       preflight_rate_hz=a.preflight_rate_hz, peer=a.peer)
     if a.bridge in ("dds", "zenoh") and a.lockstep:
         raise GvhcError(f"--lockstep needs the in-process simulator; --bridge {a.bridge} runs on the wall clock")
+    from gvhc.bridges.peers import PEERS
+
     opts = RunOptions(
-        robot=a.robot, bridge=a.bridge, policy=a.policy, policy_config=a.policy_config,
+        robot=a.robot or PEERS[a.peer].robot, bridge=a.bridge, policy=a.policy, policy_config=a.policy_config,
         command=parse_command(a.command), duration_s=a.duration, lockstep=a.lockstep, tick_dt=1.0 / a.rate,
         physics_dt=a.physics_dt, pd_model=a.pd_model, scene=a.scene, initial_pose=a.initial_pose, schedule=a.schedule,
         log=a.log, status=a.status, wire=wire,
@@ -174,7 +176,8 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
 def add_run_parsers(sub) -> None:
     """The runtime commands' parsers on the ``gvhc`` subparsers."""
     r = sub.add_parser("run", help="run the fixed-rate runtime against a bridge")
-    r.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
+    r.add_argument("--robot", default=None, help="robot config name or YAML path (default g1_29dof; with "
+                   "--peer unitree-mujoco: g1_29dof_unitree_mujoco, its gains for that simulator's 5 ms PD)")
     r.add_argument("--bridge", default="mujoco", choices=["mujoco", "dds", "zenoh"],
                    help="mujoco (in-process simulation), dds (the G1's own protocol), zenoh (same bytes)")
     r.add_argument("--policy", type=Path, help="ONNX policy")
@@ -205,8 +208,13 @@ def add_run_parsers(sub) -> None:
     r.add_argument("--no-crc-check", action="store_true", help="accept states with a bad CRC")
     r.add_argument("--foreign-publisher", choices=["damp", "alert"], default="damp",
                    help="another process publishing rt/lowcmd while armed: damp at once (default) or only alert")
-    r.add_argument("--preflight-rate-hz", type=float, default=500.0, help="state rate the pre-flight expects "
-                   "before arming (the G1's 500 Hz; lower only for dry runs against the virtual G1 on a loaded host)")
+    r.add_argument("--preflight-rate-hz", type=float, default=None, help="state rate the pre-flight expects "
+                   "before arming (default: the peer's: the G1's 500 Hz, unitree_mujoco's 200 Hz; lower only for "
+                   "dry runs against the virtual G1 on a loaded host)")
+    r.add_argument("--peer", choices=["g1", "unitree-mujoco"], default="g1",
+                   help="who publishes rt/lowstate: g1 (default: a G1 or gvhc sim-server) or unitree-mujoco "
+                        "(Unitree's Python simulator: accepts its CRC 0, mode_machine 0 and tick 0, expects 200 Hz "
+                        "states and damps after 0.05 s without one; --bridge dds on --interface lo only)")
     r.add_argument("--sim-ground-truth", action="store_true", help="read the virtual G1's ground truth")
     r.add_argument("--watchdog-ticks", type=int, help="ticks without fresh state before damping (default: robot config)")
     r.add_argument("--osqp-filter", action="store_true", help="project commands onto the linearized constraints (OSQP)")

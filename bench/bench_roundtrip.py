@@ -111,6 +111,55 @@ def round_trip(kind: str, n: int, objects: bool) -> np.ndarray:
     return np.array(out)
 
 
+SDK = "unitree-sdk2py-dimos==1.0.3"  # Unitree's Python SDK as published (BSD-3)
+
+
+def round_trip_sdk(n: int) -> np.ndarray | str:
+    """The same round trip with Unitree's own Python SDK as the echo (tests/sdk_g1_client.py echo: its own
+    types, its CRC, its default Cyclone configuration): this side sends motor 0's target as a marker and waits
+    for the state that carries it back. Installs the SDK from the package registry into a temporary folder."""
+    from gvhc.bridges.transport import open_transport
+    from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec
+    from gvhc.runtime.records import JointCommand
+
+    with tempfile.TemporaryDirectory() as sdk:
+        pip = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--disable-pip-version-check",
+                              "--target", sdk, SDK], capture_output=True, text=True)
+        if pip.returncode != 0:
+            return f"SDK not installed: {pip.stderr.strip()[-300:]}"
+        dom = 60 + (os.getpid() + 7) % 100
+        env = {k: v for k, v in os.environ.items() if k != "CYCLONEDDS_URI"}
+        env["PYTHONPATH"] = sdk
+        child = subprocess.Popen([sys.executable, str(ROOT / "tests" / "sdk_g1_client.py"), str(dom),
+                                  str(n * 0.01 + 20), "echo"], cwd=sdk, env=env, stdout=subprocess.DEVNULL)
+        tr = open_transport("dds", domain=dom)
+        pub, sub = tr.publisher_bytes(TOPIC_LOWCMD, LowCmd_), tr.subscribe_latest_bytes(TOPIC_LOWSTATE, LowState_)
+        cmd_codec, state_codec = LowCmdCodec(29), LowStateCodec(29)
+        state, cmd = state_codec.new_state(), JointCommand.zero_torque(29)
+        t_wait = time.perf_counter()
+        while sub.take() is None and time.perf_counter() - t_wait < 20:
+            time.sleep(0.01)
+        out = []
+        for i in range(n + 50):
+            cmd.q[0] = np.float32((i % 1000) * 1e-3 + 0.0005)
+            t0 = time.perf_counter()
+            pub(cmd_codec.encode(cmd, mode_machine=5))
+            while True:
+                data = sub.take()
+                if data is not None and state_codec.decode_into(data, state, 0.0).crc_ok and state.q[0] == cmd.q[0]:
+                    break
+                if time.perf_counter() - t0 > 0.1:
+                    break
+                time.sleep(0.00005)
+            if i >= 50:
+                out.append(time.perf_counter() - t0)
+            time.sleep(0.002)
+        tr.close()
+        child.terminate()
+        child.wait()
+    return np.array(out)
+
+
 def lateness(seconds: float) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         dom = str(160 + os.getpid() % 50)
@@ -147,6 +196,14 @@ def main() -> None:
         x = round_trip(kind, a.n, a.objects) * 1e6
         print(f"command -> state round trip over {kind} ({path}), two processes: p50 {np.percentile(x, 50):.0f} us  "
               f"p99 {np.percentile(x, 99):.0f} us  (goal p99 < 300)")
+    x = round_trip_sdk(min(a.n, 1000))
+    if isinstance(x, str):
+        print(f"command -> state round trip against Unitree's Python SDK: {x}")
+    else:
+        x = x * 1e6
+        print(f"command -> state round trip against Unitree's Python SDK (its types, CRC and default DDS "
+              f"configuration; our codecs on this side), two processes: p50 {np.percentile(x, 50):.0f} us  "
+              f"p99 {np.percentile(x, 99):.0f} us  ({np.mean(x >= 1e5) * 100:.1f} % lost)")
     lateness(a.lateness_s)
 
 

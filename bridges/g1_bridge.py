@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gvhc.bridges.peers import G1, PeerProfile
 from gvhc.bridges.sim_messages import TOPIC_GROUND_TRUTH, GroundTruth_, ground_truth_from_cdr
 from gvhc.bridges.transport import Transport
 from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec
@@ -29,15 +30,18 @@ class G1Bridge:
     it (``RobotState.copy()``) to keep it. A read() that returns None leaves it as it was.
     write(cmd) encodes and publishes at once and keeps no reference to cmd (the caller reuses it).
 
-    Counters: states (accepted), bad_crc (dropped: wrong crc, or no LowState_ at all), invalid_samples
+    peer: what the other end sends (bridges/peers.py): a simulator's profile accepts crc 0.
+    Counters: states (accepted), bad_crc (dropped: wrong crc, or no LowState_ at all), zero_crc_accepted
+    (taken with crc 0, as the peer's profile allows), invalid_samples
     (DDS samples without data, e.g. the robot's writer went away: skipped), sent (commands published).
     """
 
     def __init__(self, robot: RobotConfig, transport: Transport, *, publish: bool = True, check_crc: bool = True,
-                 sim_ground_truth: bool = False) -> None:
+                 sim_ground_truth: bool = False, peer: PeerProfile = G1) -> None:
         self.robot = robot
         self.publish = publish
         self.check_crc = check_crc
+        self.peer = peer
         self._tr = transport
         self._clock = WallClock()
         self._state_codec = LowStateCodec(robot.n)
@@ -57,6 +61,7 @@ class G1Bridge:
         self.mode_machine: int | None = None  # from the robot's state; no command goes out before it is known
         self.bad_crc = 0
         self.zero_crc = 0  # of bad_crc: states whose crc word is 0 (a simulator that leaves it unset)
+        self.zero_crc_accepted = 0  # states with crc 0 taken because the peer's profile says it sends them
         self.rejected_mode_machine: int | None = None  # what the last dropped state reported
         self.states = 0
         self.sent = 0
@@ -80,7 +85,8 @@ class G1Bridge:
         if data is None:
             return None
         try:
-            info = self._state_codec.decode_into(data, self._state, self._clock.now(), check_crc=self.check_crc)
+            info = self._state_codec.decode_into(data, self._state, self._clock.now(), check_crc=self.check_crc,
+                                                 zero_crc_ok=self.peer.zero_crc)
         except BridgeError:  # not a LowState_ at all: it cannot carry a valid crc either
             self.bad_crc += 1
             return None
@@ -89,10 +95,15 @@ class G1Bridge:
             self.zero_crc += info.crc == 0
             self.rejected_mode_machine = info.mode_machine
             return None
+        if info.crc_ok is None and self.check_crc:
+            self.zero_crc_accepted += 1
         self.states += 1
         self._last = data
         self.mode_machine = info.mode_machine
-        return self._state
+        st = self._state
+        st.mode_machine = info.mode_machine  # the stream checks watch both
+        st.bad_crc = self.bad_crc
+        return st
 
     def write(self, cmd: JointCommand) -> None:
         if self._pub is None or self.mode_machine is None:

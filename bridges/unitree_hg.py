@@ -819,11 +819,12 @@ class LowStateCodec:
         return s
 
     def decode_into(self, data: bytes | bytearray | memoryview, out: RobotState, t: float, *,
-                    check_crc: bool = True) -> LowStateInfo:
+                    check_crc: bool = True, zero_crc_ok: bool = False) -> LowStateInfo:
         """A received LowState_ sample -> out, in place (q, dq, tau_est, quat_wxyz, gyro, acc, motor_temp,
         motor_fault arrays filled; remote, tick, t set), as ``lowstate_to_state``: float64, motor_temp the
         larger of the two int16 temperatures, motor_fault the motorstate bits. motor_temp / motor_fault
-        are allocated once when out has none. With check_crc and a wrong crc, out is left as it was.
+        are allocated once when out has none. With check_crc and a wrong crc, out is left as it was, unless
+        zero_crc_ok and the crc word is 0 (a simulator that never sets it: decoded, crc_ok None).
         Raises BridgeError on a sample that is no LowState_."""
         n, rx = self.n, self._rx
         _need_n(out.n, n, "LowStateCodec.decode_into")
@@ -834,7 +835,9 @@ class LowStateCodec:
         if check_crc:
             ok = _lowstate_crc(rx) == int(w[-1])
             if not ok:
-                return LowStateInfo(False, (w3 >> 8) & 0xFF, w3 & 0xFF, tick, int(w[-1]))
+                if not (zero_crc_ok and int(w[-1]) == 0):
+                    return LowStateInfo(False, (w3 >> 8) & 0xFF, w3 & 0xFF, tick, int(w[-1]))
+                ok = None
         f, mf = rx.f, self._rx_motf
         own = self._own
         if own and out.q is own[0] and out.dq is own[1] and out.tau_est is own[2] and out.quat_wxyz is own[3] \
@@ -857,4 +860,4 @@ class LowStateCodec:
         out.remote = rx.mv[_LS_REMOTE_BYTES].tobytes()
         out.tick = tick
         out.t = float(t)
-        return LowStateInfo(ok, (w3 >> 8) & 0xFF, w3 & 0xFF, tick)
+        return LowStateInfo(ok, (w3 >> 8) & 0xFF, w3 & 0xFF, tick, int(w[-1]))

@@ -85,9 +85,12 @@ class WireOptions:
     foreign_publisher: str = "damp"
     sim_ground_truth: bool = False  # the virtual G1 publishes its ground truth for evaluation
     preflight_s: float = 1.0
-    # the state rate the pre-flight expects (70 % must arrive): the G1's 500 Hz; a dry run against the
-    # virtual G1 on a shared VM whose host stalls both processes may ask less (gvhc run --preflight-rate-hz)
-    preflight_rate_hz: float = 500.0
+    # the state rate the pre-flight expects (70 % must arrive); None: the peer's (the G1's 500 Hz); a dry run
+    # against the virtual G1 on a shared VM whose host stalls both processes may ask less
+    preflight_rate_hz: float | None = None
+    # who is on the other end (bridges/peers.py): "g1" (a G1 or the virtual G1) or "unitree-mujoco"
+    # (Unitree's Python simulator: CRC 0, mode_machine 0, tick 0 accepted; loopback only)
+    peer: str = "g1"
 
 
 def check_command_range(cmd: tuple[float, float, float], policy: PolicyConfig) -> None:
@@ -167,7 +170,19 @@ def load_policy(robot: RobotConfig, path: Path, config: Path | None) -> OnnxPoli
     return policy
 
 
-def _make_bridge(robot: RobotConfig, opts: RunOptions):
+def _peer(opts: RunOptions):
+    """The wire peer's profile (None for the in-process simulator), refused where it cannot be right."""
+    if opts.bridge not in ("dds", "zenoh"):
+        if opts.wire is not None and opts.wire.peer != "g1":
+            raise ConfigError(f"--peer {opts.wire.peer}: a peer is on a wire; use --bridge dds")
+        return None
+    from gvhc.bridges.peers import peer_profile
+
+    w = opts.wire or WireOptions()
+    return peer_profile(w.peer, interface=w.interface, transport=opts.bridge)
+
+
+def _make_bridge(robot: RobotConfig, opts: RunOptions, peer):
     if opts.bridge == "mujoco":
         from gvhc.bridges.mujoco_bridge import MujocoBridge
         from gvhc.robot.mujoco_model import SimOptions
@@ -185,7 +200,7 @@ def _make_bridge(robot: RobotConfig, opts: RunOptions):
         tr = open_transport(opts.bridge, domain=w.domain, interface=w.interface, zenoh_mode=w.zenoh_mode,  # type: ignore[arg-type]
                             listen=w.listen, connect=w.connect)
         return G1Bridge(robot, tr, publish=w.arm and not (w.observe or w.shadow), check_crc=w.check_crc,
-                        sim_ground_truth=w.sim_ground_truth)
+                        sim_ground_truth=w.sim_ground_truth, peer=peer)
     raise ConfigError(f"--bridge {opts.bridge!r}: valid bridges: mujoco, dds, zenoh")
 
 
@@ -256,12 +271,16 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
 
     opts = resolved(opts)
     robot = load_robot_config(opts.robot)
-    if opts.watchdog_ticks is not None:
-        if not 1 <= opts.watchdog_ticks < round(LOST_STATE_S / opts.tick_dt):
-            raise ConfigError(f"--watchdog-ticks {opts.watchdog_ticks}: expected 1 .. "
+    peer = _peer(opts)
+    # a peer slow by design states its stale-state timeout in seconds; --watchdog-ticks still wins
+    watchdog = opts.watchdog_ticks if opts.watchdog_ticks is not None or peer is None else \
+        peer.watchdog_ticks(opts.tick_dt)
+    if watchdog is not None:
+        if not 1 <= watchdog < round(LOST_STATE_S / opts.tick_dt):
+            raise ConfigError(f"--watchdog-ticks {watchdog}: expected 1 .. "
                               f"{round(LOST_STATE_S / opts.tick_dt) - 1} (it must fire before the robot counts as "
                               f"lost after {LOST_STATE_S:g} s without state)")
-        safety_cfg = robot.safety.model_copy(update={"watchdog_ticks": opts.watchdog_ticks})
+        safety_cfg = robot.safety.model_copy(update={"watchdog_ticks": watchdog})
         robot = robot.model_copy(update={"safety": safety_cfg})
     schedule = parse_schedule(opts.schedule)
     if opts.operator == "schedule":
@@ -273,7 +292,10 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
         raise ConfigError(f"--operator {opts.operator!r}: expected schedule, remote, keyboard or zenoh")
     if opts.operator == "schedule" and any(m == Mode.RUN for _, m in schedule) and policy is None:
         raise ConfigError("--schedule asks for run but no --policy was given")
-    bridge = _make_bridge(robot, opts)
+    bridge = _make_bridge(robot, opts, peer)
+    if peer is not None and peer.name != "g1":
+        print(f"peer {peer.name}: {peer.what}; accepting {peer.accepts()} (never a robot: loopback only)",
+              file=sys.stderr, flush=True)
     closers: list = []
     try:
         kp, kd = robot.gain_arrays("stand")
@@ -343,7 +365,7 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
 
                 require_preflight(bridge, robot, need_remote=opts.operator == "remote",
                                   window_s=(opts.wire or WireOptions()).preflight_s,
-                                  rate_hz=(opts.wire or WireOptions()).preflight_rate_hz,
+                                  rate_hz=w.preflight_rate_hz,
                                   realtime=opts.realtime, require_realtime=opts.require_realtime,
                                   print_fn=lambda m: print(m, file=sys.stderr))
         parts = Parts(robot, bridge, policy_ctl)
@@ -362,6 +384,8 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
                     "realtime": json.dumps(opts.realtime or {"realtime": False, "line": "lockstep (simulated time)"
                                                              if opts.lockstep and opts.bridge == "mujoco" else
                                                              "not recorded"})}
+            if peer is not None:
+                meta["peer"] = json.dumps(asdict(peer))
             if policy is not None:
                 meta["policy_config"] = policy.cfg.to_json()
                 meta["policy_obs_layout"] = json.dumps(policy_ctl.obs_builder.layout)
@@ -378,10 +402,11 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
                             policy.cfg.n_action if policy else 0)
             tick_log = LiveFeed(opts.robot, layout, host, port, tick_dt=opts.tick_dt, inner=tick_log,
                            print_fn=lambda m: print(m, file=sys.stderr, flush=True))
-        runtime = Runtime(loop_bridge, machine, SafetyLayer(robot, rules), tick_dt=opts.tick_dt, operators=ops,
+        safety = SafetyLayer(robot, rules, state_tick_counts=peer is None or peer.tick_counts)
+        runtime = Runtime(loop_bridge, machine, safety, tick_dt=opts.tick_dt, operators=ops,
                           log=tick_log, fall_tilt_rad=robot.safety.max_tilt_rad,
                           fall_height_m=robot.safety.fall_height_m, status=opts.status,
-                          monitors=monitors, checks=checks)
+                          monitors=monitors, checks=checks, hold_state=peer is not None and peer.hold_state)
     except BaseException:
         for close in closers:
             close()

@@ -80,6 +80,7 @@ class LoopStats:
     wall_s: float = 0.0  # wall-clock seconds the loop ran
     overruns: int = 0
     skipped: int = 0
+    fresh: int = 0  # ticks that read a new state
     max_skip: int = 0  # the most deadlines one overrun skipped
     page_faults: int = 0  # minor page faults of the process from tick page_faults_from_tick to the end
     page_faults_from_tick: int = 0
@@ -129,7 +130,11 @@ class Runtime:
         status: bool = False,
         monitors: list | None = None,
         checks: list[Callable[[float], Verdict | None]] | None = None,
+        hold_state: bool = False,
     ) -> None:
+        """hold_state: the bridge's states come slower than the tick by design (unitree_mujoco's 200 Hz
+        under a 500 Hz loop): a tick with no new state still runs in full on the newest one, so the policy
+        keeps its rate and the controllers their time, instead of repeating the last command."""
         self.bridge = bridge
         self.machine = machine
         self.safety = safety
@@ -151,6 +156,7 @@ class Runtime:
         # the bridge's own per-tick checks (e.g. another process commanding the robot): fn(t_run) -> Verdict
         # or None; a verdict goes to safety with the state's and is forced like them
         self.checks = list(checks or [])
+        self.hold_state = hold_state
         self.alerts: list[dict] = []
         self._last_state: RobotState | None = None
         self._cmd: JointCommand | None = None  # the loop's one command buffer, sized at the first state
@@ -259,6 +265,7 @@ class Runtime:
                         found += (v,)
                 if fresh:
                     self._last_fresh = deadline
+                    st.fresh += 1
                 elif self._lost(deadline):
                     break
                 else:
@@ -319,7 +326,7 @@ class Runtime:
         data."""
         if self.stats.first_tick_wall is None:
             self.stats.first_tick_wall = time.time()
-        if fresh or any(v.level >= FORCING_LEVEL for v in found):
+        if fresh or self.hold_state or any(v.level >= FORCING_LEVEL for v in found):
             self._last_state = state
             return self.tick(state, t_run, found, fresh)
         cmd = self._buffer(state.n)
@@ -421,6 +428,9 @@ class Runtime:
             fell = fell or bool(np.any(z[judged] < self.fall_height_m))
         speed = st.fwd_speed[:n][run]
         exit_reason, ok = self.outcome(fell)
+        # wall time spent in RUN, skipped ticks included (each tick lasts until the next one ran)
+        run_time = float(np.sum(np.diff(np.append(st.t_sched[:n], st.t_sched[n - 1] + self.tick_dt))[run])) \
+            if n else 0.0
         return {
             "duration_s": (n + st.skipped) * self.tick_dt,
             "ticks": int(n),
@@ -432,9 +442,7 @@ class Runtime:
             "fell": fell,
             "min_base_height_m": float(np.nanmin(z)) if has_gt else None,
             "mean_forward_speed_mps": float(np.mean(speed)) if has_gt and speed.size else None,
-            # wall time spent in RUN, skipped ticks included (each tick lasts until the next one ran)
-            "run_time_s": float(np.sum(np.diff(np.append(st.t_sched[:n], st.t_sched[n - 1] + self.tick_dt))[run]))
-            if n else 0.0,
+            "run_time_s": run_time,
             "final_mode": Mode(int(st.mode[n - 1])).name if n else None,
             "exit_reason": exit_reason,
             "ok": ok,
@@ -442,6 +450,9 @@ class Runtime:
             "alerts": len(self.alerts),
             "state_stream": {**self.safety.counters(),
                              "bad_crc": self._last_state.bad_crc if self._last_state is not None else None},
+            # the peer's rate as this loop saw it (one per tick at most), and the policy's in RUN
+            "state_rate_hz": st.fresh / st.wall_s if st.wall_s > 0 else None,
+            "policy_rate_hz_in_run": float(np.sum(pol & run)) / run_time if run_time > 0 else None,
             "safety_events": int(self._tracker.onsets),
             "safety_ticks_by_code": dict(self._tracker.ticks_by_code),
             "tick_compute_us_p50": _pct_us(comp, 50),

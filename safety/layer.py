@@ -36,14 +36,17 @@ class ModelRule(Protocol):
 
 
 class SafetyLayer:
-    def __init__(self, cfg: RobotConfig, model_rules: list[ModelRule] | None = None) -> None:
+    def __init__(self, cfg: RobotConfig, model_rules: list[ModelRule] | None = None, *,
+                 state_tick_counts: bool = True) -> None:
+        """state_tick_counts: the peer's state tick moves on with every state (False: unitree_mujoco's 0;
+        see ``bridges/peers.py``): the frozen-tick and tick-backwards checks apply only then."""
         self.cfg = cfg
         self._kd = np.array(cfg.damping_kd, dtype=np.float64)
         self._soft_lo, self._soft_hi = cfg.q_soft_lower, cfg.q_soft_upper
         self.sanity = StateSanity(cfg)
         self.fall = FallDetector(cfg)
         self._quick_state = QuickStateCheck(cfg)
-        self.stream = StreamCheck(cfg)
+        self.stream = StreamCheck(cfg, tick_counts=state_tick_counts)
         self.watchdog = Watchdog(cfg.safety.watchdog_ticks, cfg.safety.overrun_streak)
         self._rate = TargetRateLimit(cfg)
         self._torque = TorqueClamp(cfg)

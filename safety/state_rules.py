@@ -170,12 +170,14 @@ class StreamCheck:
     must not change under a running controller, and bad-CRC states must stay rare. Fed fresh states only
     (a repeated last state on a late tick is not the robot repeating itself).
 
-    A uint32 tick wrapping around (99 days at 500 Hz) is moving on, not going back."""
+    A uint32 tick wrapping around (99 days at 500 Hz) is moving on, not going back. tick_counts=False: a peer
+    whose tick never moves (unitree_mujoco sends 0): the tick is not judged, the rest is."""
 
     WINDOW = 250  # fresh states in the bad-CRC window: 0.5 s at 500 Hz
 
-    def __init__(self, cfg: RobotConfig) -> None:
+    def __init__(self, cfg: RobotConfig, *, tick_counts: bool = True) -> None:
         s = cfg.safety
+        self.tick_counts = tick_counts
         self._frozen_max = s.frozen_tick_states
         self._crc_share = s.max_bad_crc_share
         self._tick: int | None = None
@@ -189,7 +191,7 @@ class StreamCheck:
     def check(self, st: RobotState) -> Verdict | None:
         v = None
         tick = st.tick
-        if self._tick is not None:
+        if self._tick is not None and self.tick_counts:
             if tick == self._tick:
                 self._same += 1
                 self.frozen_states += 1

@@ -7,6 +7,7 @@ program sees. ``python sdk_g1_client.py DOMAIN SECONDS MODE``:
            left wrist roll to new targets, 500 Hz, mode_machine echoed from the state, CRC set
   simulate publish rt/lowstate as Unitree's Python simulator (unitree_mujoco's bridge) does: the SDK's default
            LowState_ with the joints and IMU filled, crc, tick and mode_machine left 0, every 4 ms
+  echo     answer every rt/lowcmd with an rt/lowstate carrying motor 0's target as its q (a round-trip peer)
 Prints one JSON line of counts, rates and the final joint positions.
 """
 
@@ -27,6 +28,33 @@ LEFT_ELBOW, LEFT_WRIST_ROLL = 18, 19  # SDK motor order
 # rad from the first state's pose; arm joints: the gantry holds the G1 with its feet on the floor, where an
 # ankle cannot turn freely
 MOVES = {LEFT_ELBOW: 0.3, LEFT_WRIST_ROLL: 0.4}
+
+
+def echo(seconds: float, crc: CRC) -> None:
+    """Answer every rt/lowcmd with an rt/lowstate (CRC set, mode_machine 5) carrying motor 0's target as its q:
+    the other side times the round trip."""
+    pub = ChannelPublisher("rt/lowstate", LowState_)
+    pub.Init()
+    state = unitree_hg_msg_dds__LowState_()
+    state.mode_machine = 5
+    state.imu_state.quaternion = [1.0, 0.0, 0.0, 0.0]
+    n = [0]
+
+    def answer(msg: LowCmd_) -> None:
+        state.motor_state[0].q = msg.motor_cmd[0].q
+        state.tick = (state.tick + 1) & 0xFFFFFFFF
+        state.crc = crc.Crc(state)
+        pub.Write(state)
+        n[0] += 1
+
+    ChannelSubscriber("rt/lowcmd", LowCmd_).Init(answer, 10)
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        if n[0] == 0:
+            state.crc = crc.Crc(state)
+            pub.Write(state)  # until the first command: a state to be found by
+        time.sleep(0.05)
+    print(json.dumps({"echoed": n[0]}))
 
 
 def main() -> None:
@@ -63,6 +91,9 @@ def main() -> None:
             sent += 1
             time.sleep(max(0.0, t0 + sent * 0.004 - time.monotonic()))
         print(json.dumps({"sent": sent}))
+        return
+    if mode == "echo":
+        echo(seconds, crc)
         return
     ChannelSubscriber("rt/lowstate", LowState_).Init(on_state, 10)
     if mode == "listen":

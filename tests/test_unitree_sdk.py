@@ -12,21 +12,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from tests.wire_helpers import POLICY, ROOT, domain_for, gvhc, read_status, start_server, stop
 
-SDK = "unitree-sdk2py-dimos==1.0.3"  # BSD-3; the same core/, utils/ and idl/ as unitree_sdk2_python at 37116c5
 CLIENT = ROOT / "tests" / "sdk_g1_client.py"
-
-
-@pytest.fixture(scope="module")
-def sdk_path(tmp_path_factory) -> Path:
-    target = tmp_path_factory.mktemp("unitree_sdk")
-    pip = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--disable-pip-version-check",
-                          "--target", str(target), SDK], capture_output=True, text=True, timeout=300)
-    assert pip.returncode == 0, pip.stderr[-2000:]
-    return target
 
 
 def _client(sdk_path: Path, domain: int, seconds: float, mode: str) -> subprocess.Popen:
@@ -86,16 +74,30 @@ def test_the_sdk_reads_the_runtime_commands_and_the_states_with_its_own_crc(tmp_
 
 
 def test_the_pre_flight_names_a_simulator_that_leaves_crc_and_mode_machine_zero(tmp_path, sdk_path):
-    """States as unitree_mujoco's bridge publishes them (the SDK's own LowState_, crc/tick/mode_machine 0):
-    the pre-flight refuses to arm and says what it saw, instead of "robot reports None"."""
+    """States as unitree_mujoco's bridge publishes them (the SDK's own LowState_, crc/tick/mode_machine 0, every
+    4 ms): the pre-flight refuses to arm and says what it saw, instead of "robot reports None". With --peer
+    unitree-mujoco the same states arm it, and the loop keeps its rates over them: 500 Hz ticks, the policy at
+    50 Hz, no stale-state damping, though a new state comes only every second tick."""
     dom = domain_for("sdk-simulator")
-    sim = _client(sdk_path, dom, 12.0, "simulate")
+    sim = _client(sdk_path, dom, 25.0, "simulate")
     try:
         run = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "2", "--schedule", "stand@0")
         _, err = run.communicate(timeout=60)
+        summary = tmp_path / "s.json"
+        peer = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--peer", "unitree-mujoco",
+                    "--policy", str(POLICY), "--schedule", "stand@0,run@1", "--duration", "4", "--no-status",
+                    "--summary-json", str(summary))
+        _, peer_err = peer.communicate(timeout=60)
     finally:
         sim.kill()
         sim.communicate()
     assert run.returncode == 2, err[-2000:]
     assert "had crc 0" in err and "unitree_mujoco" in err and "not a G1" in err, err[-2000:]
-    assert "robot reports None" not in err
+    assert "--peer unitree-mujoco" in err and "robot reports None" not in err
+    s = json.loads(summary.read_text())
+    print(f"--peer unitree-mujoco over the SDK's states: {s['state_rate_hz']:.0f} Hz states, policy "
+          f"{s['policy_rate_hz_in_run']:.1f} Hz over {s['run_time_s']:.2f} s of RUN; {s['exit_reason']}")
+    assert "with crc 0 taken (--peer unitree-mujoco)" in peer_err, peer_err[-2000:]
+    assert "stale_state" not in s["safety_ticks_by_code"] and s["state_stream"]["frozen_tick_states"] == 0, s
+    assert s["state_rate_hz"] > 0.7 * 250 and s["run_time_s"] > 2.5, s
+    assert 48 <= s["policy_rate_hz_in_run"] <= 52, s
