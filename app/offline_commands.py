@@ -63,11 +63,9 @@ def _prepared_inputs(a: argparse.Namespace, say) -> Path:
 
 
 def cmd_eval_reconstruction(a: argparse.Namespace) -> int:
-    from gvhc.offline.eval_reconstruction import write_eval
+    from gvhc.offline.eval_reconstruction import check_inputs, write_eval
 
-    for need in (a.run_dir / "registration.npz", a.gt / "cameras.npz"):
-        if not need.is_file():
-            raise GvhcError(f"{need}: missing (run gvhc reconstruct first; --gt is a gvhc synth folder)")
+    check_inputs(a.run_dir, a.gt)
     res = write_eval(a.run_dir, a.gt, a.json)
     print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in res.items()))
     return 0
@@ -127,6 +125,8 @@ def cmd_synth(a: argparse.Namespace) -> int:
 
     if a.frames < 1 or a.width < 16 or a.height < 16 or a.fps <= 0:
         raise GvhcError("gvhc synth: --frames >= 1, --width and --height >= 16 and --fps > 0 are required")
+    if a.width % 2 or a.height % 2:  # H.264 in 4:2:0 has no odd sizes; padding would break the point maps' match
+        raise GvhcError(f"gvhc synth: --width {a.width} --height {a.height}: both must be even (H.264 video)")
     out = synthesize(SynthOptions(a.scene, a.frames, a.fps, a.width, a.height, a.seed), a.out,
                      progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(f"wrote the benchmark to {out}")

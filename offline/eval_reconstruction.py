@@ -85,8 +85,26 @@ def _frame0_scale(run: Path, gt: Path) -> float:
     return float(np.median(z_gt[good] / p_est[good, 2]))
 
 
+GT_FILES = ("cameras.npz", "geometry.npz", "masks.npz", "scene.ply", "robot.npz", "synth.json")
+RUN_FILES = ("registration.npz", "alignment.npz")
+
+
+def check_inputs(run: Path, gt: Path) -> None:
+    """Every file the evaluation reads, before any work: a missing one is named, with what makes it."""
+    from gvhc.offline.eval_motion import EvalError
+
+    for name in GT_FILES:
+        if not (gt / name).is_file():
+            raise EvalError(f"{gt / name}: missing (--gt must be a gvhc synth folder: it writes {', '.join(GT_FILES)})")
+    for name in RUN_FILES:
+        if not (run / name).is_file():
+            raise EvalError(f"{run / name}: missing (run gvhc reconstruct on {run} first)")
+
+
 def evaluate(run: Path, gt: Path, radius_m: float = 1.0) -> dict:
     import trimesh
+
+    check_inputs(run, gt)
 
     cams_gt = np.load(gt / "cameras.npz")["T_world_cam"]
     T = np.load(run / "registration.npz")["T_cam_world"]

@@ -75,14 +75,6 @@ def test_yaml_syntax_error_is_one_line_with_its_position(tmp_path):
     _assert_one_line_error(_gvhc("run", "--robot", str(bad), "--duration", "0.1"), str(bad), "not valid YAML", "line")
 
 
-def _gvhc(*args: str):
-    import subprocess
-    import sys
-
-    return subprocess.run([sys.executable, "-m", "gvhc.app.cli", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
-
-
 def _one_line_error(p, *needles: str) -> None:
     assert p.returncode == 2, (p.returncode, p.stderr)
     lines = p.stderr.strip().splitlines()
@@ -131,3 +123,24 @@ def test_a_schedule_item_the_machine_would_ignore_is_an_error():
                           "--schedule", "run@0,stand@2", "--duration", "3"),
                     "--schedule run@0", "not reachable from PASSIVE")
     _one_line_error(_gvhc("run", "--lockstep", "--schedule", "estop@1", "--duration", "2"), "estop@1")
+
+
+def test_eval_names_a_missing_ground_truth_file_before_any_work(tmp_path):
+    """A ground-truth folder without synth.json used to cost minutes of evaluation, then a raw FileNotFoundError."""
+    from gvhc.offline.eval_reconstruction import GT_FILES, RUN_FILES
+
+    gt, run = tmp_path / "gt", tmp_path / "run"
+    gt.mkdir()
+    run.mkdir()
+    for name in GT_FILES:
+        if name != "synth.json":
+            (gt / name).write_bytes(b"")
+    for name in RUN_FILES:
+        (run / name).write_bytes(b"")
+    proc = _gvhc("eval", "reconstruction", str(run), "--gt", str(gt), "--json", str(tmp_path / "e.json"))
+    _assert_one_line_error(proc, str(gt / "synth.json"), "missing", "gvhc synth folder")
+
+
+def test_synth_refuses_a_size_its_video_cannot_keep(tmp_path):
+    _assert_one_line_error(_gvhc("synth", "--out", str(tmp_path / "b"), "--width", "161", "--height", "90"),
+                           "--width 161", "even")

@@ -29,10 +29,10 @@ def _distance_to_scene(points_w: np.ndarray, props: list[dict]) -> np.ndarray:
 def test_synth_writes_consistent_ground_truth(tmp_path):
     out = tmp_path / "bench"
     proc = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "synth", "--scene", "steps", "--out", str(out),
-                           "--frames", "8", "--width", "160", "--height", "120", "--seed", "3"],
+                           "--frames", "8", "--width", "160", "--height", "90", "--seed", "3"],
                           capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    T, H, W = 8, 120, 160
+    T, H, W = 8, 90, 160  # 90 rows: no multiple of 8 or 16, which a video encoder's blocks would pad
     K = np.load(out / "intrinsics.npz")["K"]
     cams = np.load(out / "cameras.npz")["T_world_cam"]
     geo = np.load(out / "geometry.npz")
@@ -43,6 +43,11 @@ def test_synth_writes_consistent_ground_truth(tmp_path):
     assert geo["valid"].shape == masks.shape == (T, H, W)
     assert robot["qpos"].shape == (T, 36) and list(robot["joint_names"])[3] == "left_knee_joint"
     assert (out / "video.mp4").stat().st_size > 1000
+    import imageio.v2 as iio
+
+    with iio.get_reader(out / "video.mp4") as video:
+        frames = [f for f in video]
+    assert len(frames) == T and all(f.shape[:2] == (H, W) for f in frames)  # what reconstruct will compare
     # rotations are orthonormal, the camera looks at the robot, and the robot is seen in every frame
     for Tc in cams:
         np.testing.assert_allclose(Tc[:3, :3] @ Tc[:3, :3].T, np.eye(3), atol=1e-9)

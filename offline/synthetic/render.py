@@ -133,7 +133,8 @@ def synthesize(opts: SynthOptions, out: Path, progress=print) -> Path:
     points = np.zeros((T, H, W, 3), np.float32)
     valid = np.zeros((T, H, W), bool)
     masks = np.zeros((T, H, W), bool)
-    writer = imageio.get_writer(out / "video.mp4", fps=opts.fps, codec="libx264", quality=8, macro_block_size=8)
+    # macro_block_size 2: the video keeps the point maps' size (8 or 16 would pad 180 rows to 184 or 192)
+    writer = imageio.get_writer(out / "video.mp4", fps=opts.fps, codec="libx264", quality=8, macro_block_size=2)
     moved = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"prop_{props[0].name}") if props else -1
     try:
         for i in range(T):
