@@ -130,14 +130,51 @@ def cmd_synth(a: argparse.Namespace) -> int:
     out = synthesize(SynthOptions(a.scene, a.frames, a.fps, a.width, a.height, a.seed), a.out,
                      progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(f"wrote the benchmark to {out}")
-    if a.corrupt == "default":
-        from dataclasses import replace
-
-        from gvhc.offline.synthetic.corrupt import DEFAULT, write_corrupted
-
-        bad = write_corrupted(out, out.with_name(out.name + "-corrupt"), replace(DEFAULT, seed=a.seed))
-        print(f"wrote the corrupted copy to {bad}")
+    for spec in a.corrupt or ():
+        if spec == "none":
+            continue
+        bad = write_corruption(out, spec, a.seed)
+        print(f"wrote the corrupted copy ({spec}) to {bad}")
     return 0
+
+
+def _corruption_spec(spec: str, seed: int):
+    """--corrupt SPEC -> (depth and masks corrupted?, the image corruption or None, the copy's folder suffix)."""
+    from gvhc.offline.synthetic.image_corrupt import IMAGE_KINDS, image_kinds
+
+    if spec == "default":
+        return True, None, "-corrupt"
+    if spec == "all":
+        return True, image_kinds(("images",), seed), "-all"
+    kinds = tuple(k.strip() for k in spec.split(",") if k.strip())
+    if not kinds:
+        raise GvhcError(f"--corrupt {spec!r}: expected default, images, all or image kinds ({', '.join(IMAGE_KINDS)})")
+    return False, image_kinds(kinds, seed), "-" + "-".join(kinds)
+
+
+def write_corruption(out: Path, spec: str, seed: int) -> Path:
+    """The corrupted copy of the benchmark folder ``out`` that ``--corrupt spec`` asks for, beside it."""
+    from dataclasses import replace
+
+    from gvhc.offline.synthetic.corrupt import DEFAULT, write_corrupted
+    from gvhc.offline.synthetic.image_corrupt import write_image_corrupted
+
+    if spec.startswith("fps="):
+        from gvhc.offline.synthetic.image_corrupt import write_frame_rate_changed
+
+        try:
+            fps = float(spec[4:])
+        except ValueError:
+            raise GvhcError(f"--corrupt {spec}: expected fps=<frames per second>, e.g. fps=30") from None
+        return write_frame_rate_changed(out, out.with_name(f"{out.name}-fps{fps:g}"), fps)
+    depth, image, suffix = _corruption_spec(spec, seed)
+    dst = out.with_name(out.name + suffix)
+    src = out
+    if depth:
+        src = write_corrupted(out, dst, replace(DEFAULT, seed=seed))
+    if image is not None:
+        write_image_corrupted(src, dst, image)
+    return dst
 
 
 def cmd_generate_video(a: argparse.Namespace) -> int:
@@ -173,8 +210,14 @@ def add_offline_parsers(sub) -> None:
     sy.add_argument("--width", type=int, default=1280)
     sy.add_argument("--height", type=int, default=720)
     sy.add_argument("--seed", type=int, default=0)
-    sy.add_argument("--corrupt", choices=["none", "default"], default="none",
-                    help="also write OUT-corrupt/: depth drift, warp, noise, invalid edges, missed limbs and frames")
+    sy.add_argument("--corrupt", action="append", metavar="SPEC",
+                    help="also write a corrupted copy beside OUT (repeatable): default -> OUT-corrupt/ (depth drift, "
+                         "warp, noise, invalid edges, missed limbs and frames); images -> OUT-images/ (the video: "
+                         "exposure and white-balance flicker, sensor noise, motion blur, shimmer, low-bit-rate H.264); "
+                         "one or more of exposure,noise,blur,shimmer,h264 -> OUT-<kinds>/ (those alone); "
+                         "all -> OUT-all/ (depth, masks and video); fps=30 -> OUT-fps30/ (the clip resampled "
+                         "to 30 fps by repeating or dropping frames, every per-frame file with it: its own "
+                         "ground truth)")
     sy.set_defaults(func=cmd_synth)
 
     rc = sub.add_parser("reconstruct", help="the scene side of the pipeline over a run directory (§4.3-4.4)")

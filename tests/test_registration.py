@@ -219,3 +219,26 @@ def test_registration_undoes_a_smooth_per_frame_depth_warp(bench):
         errs[degree] = float(np.sqrt(np.mean(_ate(reg, cams) ** 2)))
         assert (reg.depth_warp is None) == (degree == 0)
     assert errs[3] < 0.7 * errs[0], errs
+
+
+def test_repeated_frames_are_found_and_take_their_originals_pose():
+    """A clip converted from 24 to 30 fps repeats every fourth frame: the smoothing runs over the distinct
+    frames (over the index it bent the path, 2.4 cm ATE against 0.8), and a repeat keeps its original's pose."""
+    from gvhc.offline.registration import repeated_frames, smooth_poses
+    from gvhc.offline.synthetic.image_corrupt import frame_map
+
+    m = frame_map(24, 24.0, 30.0)
+    rng = np.random.default_rng(0)
+    base = [rng.integers(0, 255, (12, 16), dtype=np.uint8) for _ in range(24)]
+    gray = [base[i] for i in m]
+    rep = repeated_frames(gray, 0.5)
+    np.testing.assert_array_equal(rep, np.r_[False, np.diff(m) == 0])
+    # the true camera moves uniformly in source time: 5 cm a source frame along x
+    T_world_cam = np.repeat(np.eye(4)[None], len(m), 0)
+    T_world_cam[:, 0, 3] = 0.05 * m
+    T = np.linalg.inv(T_world_cam)
+    out = smooth_poses(T, RegistrationConfig(), rep)
+    c = np.linalg.inv(out)[:, 0, 3]
+    np.testing.assert_allclose(c, 0.05 * m, atol=1e-9)  # a uniform motion survives the smoothing exactly
+    flat = np.linalg.inv(smooth_poses(T, RegistrationConfig()))[:, 0, 3]
+    assert np.abs(flat - 0.05 * m).max() > 0.005  # over the index, the repeats bend it
