@@ -14,7 +14,7 @@ from tests.conftest import ROOT
 
 KINDS = ("exposure", "noise", "blur", "shimmer", "h264", "images", "fps=30")
 # The goal, but for a low-bit-rate H.264 alone, which misses it on this bench (measured ATE 5.0 cm, Chamfer
-# 3.5 cm: its blocks make wide-gap flow agree on wrong motions; README, "Reconstruction under corruption"):
+# 3.5 cm: its blocks make wide-gap flow agree on wrong motions; README, Performance, "the video corrupted"):
 # there the bound guards against a regression and is not the goal.
 ATE_M = {"h264": 0.08}
 
