@@ -4,8 +4,9 @@ choosing one other than the G1 is explicit (``gvhc run --peer``), logged, and co
 
 Measured of unitree_mujoco (simulate_python at c598f10, G1 29-DoF scene): every ``LowState_`` has ``crc`` 0,
 ``tick`` 0 and ``mode_machine`` 0; it publishes every ``SIMULATE_DT`` (0.005 s as shipped: 186-200 Hz here,
-with 20-40 ms gaps under load: it is Python threads sharing one interpreter); it computes its PD only when a
-``LowCmd_`` arrives, so it needs commands at the runtime's full rate.
+from Python threads that share one interpreter with its physics and its command handler); it computes its PD
+only when a ``LowCmd_`` arrives, from joint sensors one physics step old, so it needs commands at the
+runtime's full rate.
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ G1 = PeerProfile("g1", "a G1 (or gvhc sim-server): valid CRCs, its mode_machine,
 UNITREE_MUJOCO = PeerProfile(
     "unitree-mujoco", "Unitree's Python simulator unitree_mujoco (simulate_python)",
     zero_crc=True, mode_machine=0, tick_counts=False, state_rate_hz=200.0,
-    # ten of its state periods: its GIL-bound threads leave 20-40 ms gaps on a loaded host
+    # ten of its state periods: its threads take turns on one interpreter (commands reached it with gaps of
+    # up to 25 ms, measured), and a real stall still damps within 0.05 s
     state_timeout_s=0.05, hold_state=True, loopback_only=True, robot="g1_29dof_unitree_mujoco")
 PEERS: dict[str, PeerProfile] = {p.name: p for p in (G1, UNITREE_MUJOCO)}
 

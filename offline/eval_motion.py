@@ -24,21 +24,16 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gvhc.runtime.errors import GvhcError
 from gvhc.robot.config import load_robot_config
 from gvhc.offline.alignment import Alignment
 from gvhc.offline.contacts import ContactConfig, detect_contacts, foot_clearance, foot_speed, sole_points
-from gvhc.offline.eval_reconstruction import aligned_to_truth
+from gvhc.offline.eval_reconstruction import EvalError, aligned_to_truth
 from gvhc.offline.pose.estimate import Motion
 from gvhc.offline.pose.interp import slerp, spline
 from gvhc.offline.reference import Reference
 from gvhc.offline.run_dir import RunDir
 from gvhc.offline.terrain import load_height_map
 from gvhc.robot.pin_model import PinModel
-
-
-class EvalError(GvhcError, FileNotFoundError):
-    """A ground-truth folder lacks a file the evaluation needs."""
 
 
 def _pose_errors(R: np.ndarray, t: np.ndarray, pos: np.ndarray, quat: np.ndarray, joints: np.ndarray,

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from gvhc.runtime.errors import GvhcError
 from gvhc.offline.alignment import Alignment
 from gvhc.offline.registration import load_registration
 from gvhc.offline.similarity import sim_parts
@@ -85,14 +86,16 @@ def _frame0_scale(run: Path, gt: Path) -> float:
     return float(np.median(z_gt[good] / p_est[good, 2]))
 
 
+class EvalError(GvhcError, FileNotFoundError):
+    """A ground-truth or run folder lacks a file the evaluation needs (for the scene or the motion)."""
+
+
 GT_FILES = ("cameras.npz", "geometry.npz", "masks.npz", "scene.ply", "robot.npz", "synth.json")
 RUN_FILES = ("registration.npz", "alignment.npz")
 
 
 def check_inputs(run: Path, gt: Path) -> None:
     """Every file the evaluation reads, before any work: a missing one is named, with what makes it."""
-    from gvhc.offline.eval_motion import EvalError
-
     for name in GT_FILES:
         if not (gt / name).is_file():
             raise EvalError(f"{gt / name}: missing (--gt must be a gvhc synth folder: it writes {', '.join(GT_FILES)})")
