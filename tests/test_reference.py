@@ -198,6 +198,9 @@ def test_estimate_motion_writes_the_motion_and_a_reference(small_run, g1_cfg):
     assert "ms/frame" in p.stdout and "estimate-motion: frame 24/24" in p.stderr
     meta = json.loads((run / "estimate_motion.json").read_text())
     assert meta["frames"] == 24 and meta["fps"] == 24.0 and len(meta["per_frame"]) == 24
+    # the G1's size measures the world's scale, with its uncertainty (exact inputs: within a percent)
+    assert abs(meta["world_scale"] - 1.0) < 0.01 and 0 <= meta["world_scale_uncertainty"] < 0.01, meta
+    assert "world scale" in p.stderr and "+-" in p.stderr
     ref = Reference.load(run / "reference.npz")
     T = len(ref.joint_pos)
     assert ref.fps == 50.0 and T == int(23 / 24 * 50) + 1

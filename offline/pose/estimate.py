@@ -257,6 +257,15 @@ def measure_scale(model: PoseModel, src: FrameSource, q_all: np.ndarray, ok: np.
     return float(np.clip(np.median(sig), 0.9, 1.1)), sig
 
 
+def scale_uncertainty(samples: list[float]) -> float | None:
+    """Standard error of the median of the per-frame scale samples, from their spread (1.4826 MAD, robust
+    to a bad frame; the median's error is about 1.25 sigma / sqrt(n)); None below three samples."""
+    if len(samples) < 3:
+        return None
+    x = np.asarray(samples, dtype=np.float64)
+    return float(1.25 * 1.4826 * np.median(np.abs(x - np.median(x))) / np.sqrt(len(x)))
+
+
 def smooth(pos: np.ndarray, quat: np.ndarray, joints: np.ndarray, std_frames: float
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gaussian smoothing in time (std in frames) of root positions, root quaternions (sign-continuous,
@@ -387,7 +396,9 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
     if cfg.refine_scale:
         with threadpool_limits(1, "blas"):
             kappa, sigmas = measure_scale(model, src, q_all, ok, cfg)
-        progress(f"estimate-motion: world scale {kappa:.4f} from the G1's size on {len(sigmas)} frames")
+        err = scale_uncertainty(sigmas)
+        progress(f"estimate-motion: world scale {kappa:.4f}" + ("" if err is None else f" +- {err:.4f}") +
+                 f" from the G1's size on {len(sigmas)} frames")
     t = np.arange(T) / fps
     pos, quat, joints = (np.array(a) for a in zip(*(model.split(q) for q in q_all)))
     group_ok = ok[:, None] & ~(group_cov < cfg.min_group_coverage)  # NaN (unseen) keeps the fitted value
@@ -409,7 +420,9 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
         "stage": "estimate-motion", "params": asdict(cfg), "fps": fps, "frames": T,
         "frames_trusted": int(ok.sum()), "frames_bridged": [int(i) for i in np.flatnonzero(~ok)],
         "group_frames_bridged": {n: int((~group_ok[:, g] & ok).sum()) for g, n in enumerate(model.group_names)},
-        "world_scale": kappa, "world_scale_samples": [round(float(x), 5) for x in sigmas],
+        # the alignment's scale (the first frame's head height) is off by world_scale - 1 as the whole G1 sees it
+        "world_scale": kappa, "world_scale_uncertainty": scale_uncertainty(sigmas),
+        "world_scale_samples": [round(float(x), 5) for x in sigmas],
         "fit_ms_median": float(np.median(fitted)) if fitted.size else None,
         "fit_cpu_ms_median": float(np.median(cpu_ms[npts >= cfg.min_points])) if fitted.size else None,
         "fit_ms_first": float(ms[0]), "fit_ms_max": float(fitted.max()) if fitted.size else None,
