@@ -21,8 +21,6 @@ BENCHES = [
     ("live view: cost to the control loop", ["bench/bench_live_view.py"]),
     ("wire: encode + CRC", ["bench/bench_wire.py"]),
     ("wire: round trips and 60 s against the virtual G1", ["bench/bench_roundtrip.py"]),
-    ("unitree_mujoco: its PD scheme replayed in lockstep (why the walking policy falls there)",
-     ["bench/bench_unitree_mujoco.py"]),
     ("CAN: MIT-mode codec and virtual bus", ["bench/bench_can.py"]),
     ("check: 100 scenarios of 10 s on every core", ["bench/bench_check.py"]),
     ("motion: pose fit per frame and reference accuracy (a small synthetic benchmark)", ["bench/bench_motion.py"]),

@@ -78,7 +78,7 @@ def test_the_runtime_drives_unitree_mujoco_as_shipped(tmp_path, sdk_path):
     and whatever the policy does, the run ends as asked or safe, with the reason logged.
 
     The band stays up: on the floor neither a PD-only stand nor the walking policy holds under that simulator's
-    one-step-late PD (README, "Using it with Unitree's tools"; bench/bench_unitree_mujoco.py)."""
+    one-step-late PD (README, "Using it with Unitree's tools"; tests/unitree_mujoco_pd_delay.py)."""
     dom = domain_for("unitree-mujoco")
     sim = _Sim(sdk_path, tmp_path, dom, seconds=18.0, band=(60.0, 60.0))
     try:

@@ -1,6 +1,9 @@
 """Why the walking policy cannot walk on unitree_mujoco as shipped: its PD loop, replayed in lockstep.
 
-    .venv/bin/python bench/bench_unitree_mujoco.py [--model PATH] [--seconds 12]
+    .venv/bin/python tests/unitree_mujoco_pd_delay.py [--model PATH] [--seconds 12]
+
+A measurement, not a test and not a benchmark of the project (it is kept with the tests because it reads
+../shared, which only the tests may).
 
 Unitree's Python simulator computes ctrl = tau + kp (q* - q) + kd (dq* - dq) when a command arrives, from
 ``sensordata``, which ``mj_step`` fills before it integrates: joint values one physics step old. This replays
@@ -79,7 +82,7 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=12.0, help="simulated seconds per variant")
     a = ap.parse_args()
     if not a.model.is_file():
-        print(f"bench_unitree_mujoco: {a.model} not found (../shared/third_party/unitree_mujoco beside the checkout)")
+        print(f"unitree_mujoco_pd_delay: {a.model} not found (../shared/third_party/unitree_mujoco beside the checkout)")
         return 1
     variants = [("5 ms step, PD on 1-step-old sensors (as shipped)", 0.005, True, 1.0),
                 ("5 ms step, PD on the current state", 0.005, False, 1.0),
