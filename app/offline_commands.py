@@ -63,10 +63,9 @@ def _prepared_inputs(a: argparse.Namespace, say) -> Path:
 
 
 def cmd_eval_reconstruction(a: argparse.Namespace) -> int:
-    from gvhc.offline.eval_reconstruction import check_inputs, write_eval
+    from gvhc.offline.eval_reconstruction import write_eval
 
-    check_inputs(a.run_dir, a.gt)
-    res = write_eval(a.run_dir, a.gt, a.json)
+    res = write_eval(a.run_dir, a.gt, a.json)  # every input file checked before any work
     print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in res.items()))
     return 0
 
@@ -121,6 +120,7 @@ def cmd_eval_motion(a: argparse.Namespace) -> int:
 
 
 def cmd_synth(a: argparse.Namespace) -> int:
+    from gvhc.offline.synthetic.corruption_spec import write_corruption
     from gvhc.offline.synthetic.render import SynthOptions, synthesize
 
     if a.frames < 1 or a.width < 16 or a.height < 16 or a.fps <= 0:
@@ -131,50 +131,10 @@ def cmd_synth(a: argparse.Namespace) -> int:
                      progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(f"wrote the benchmark to {out}")
     for spec in a.corrupt or ():
-        if spec == "none":
-            continue
         bad = write_corruption(out, spec, a.seed)
-        print(f"wrote the corrupted copy ({spec}) to {bad}")
+        if bad is not None:
+            print(f"wrote the corrupted copy ({spec}) to {bad}")
     return 0
-
-
-def _corruption_spec(spec: str, seed: int):
-    """--corrupt SPEC -> (depth and masks corrupted?, the image corruption or None, the copy's folder suffix)."""
-    from gvhc.offline.synthetic.image_corrupt import IMAGE_KINDS, image_kinds
-
-    if spec == "default":
-        return True, None, "-corrupt"
-    if spec == "all":
-        return True, image_kinds(("images",), seed), "-all"
-    kinds = tuple(k.strip() for k in spec.split(",") if k.strip())
-    if not kinds:
-        raise GvhcError(f"--corrupt {spec!r}: expected default, images, all or image kinds ({', '.join(IMAGE_KINDS)})")
-    return False, image_kinds(kinds, seed), "-" + "-".join(kinds)
-
-
-def write_corruption(out: Path, spec: str, seed: int) -> Path:
-    """The corrupted copy of the benchmark folder ``out`` that ``--corrupt spec`` asks for, beside it."""
-    from dataclasses import replace
-
-    from gvhc.offline.synthetic.corrupt import DEFAULT, write_corrupted
-    from gvhc.offline.synthetic.image_corrupt import write_image_corrupted
-
-    if spec.startswith("fps="):
-        from gvhc.offline.synthetic.image_corrupt import write_frame_rate_changed
-
-        try:
-            fps = float(spec[4:])
-        except ValueError:
-            raise GvhcError(f"--corrupt {spec}: expected fps=<frames per second>, e.g. fps=30") from None
-        return write_frame_rate_changed(out, out.with_name(f"{out.name}-fps{fps:g}"), fps)
-    depth, image, suffix = _corruption_spec(spec, seed)
-    dst = out.with_name(out.name + suffix)
-    src = out
-    if depth:
-        src = write_corrupted(out, dst, replace(DEFAULT, seed=seed))
-    if image is not None:
-        write_image_corrupted(src, dst, image)
-    return dst
 
 
 def cmd_generate_video(a: argparse.Namespace) -> int:

@@ -18,6 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from gvhc.offline.synthetic.corruption_spec import parse_corruption, write_corruption
+
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("registration", "consistency", "alignment", "mesh", "scene")
 KEYS = ("ate_m", "rpe_trans_m", "rpe_rot_deg", "gravity_err_deg", "scale_err_rel", "scale_err_centres_rel",
@@ -25,7 +27,7 @@ KEYS = ("ate_m", "rpe_trans_m", "rpe_rot_deg", "gravity_err_deg", "scale_err_rel
         "frames_registered")
 
 
-# (name, --corrupt spec): None is the exact benchmark
+# (name, --corrupt spec): None is the exact benchmark; each copy is runs/bench-full/gt<its suffix>
 VARIANTS = (("exact", None), ("corrupt", "default"), ("exposure", "exposure"), ("noise", "noise"), ("blur", "blur"),
             ("shimmer", "shimmer"), ("h264", "h264"), ("images", "images"), ("all", "all"), ("fps30", "fps=30"))
 
@@ -53,14 +55,10 @@ def main() -> int:
         if only is not None and name not in only:
             continue
         inputs = gt
-        if spec is not None:
-            inputs = a.out / f"gt-{name}"
+        if spec is not None:  # the corrupted copy beside gt, written once (cached with it)
+            inputs = gt.with_name(gt.name + parse_corruption(spec).suffix)
             if not (inputs / "video.mp4").is_file():
-                from gvhc.app.offline_commands import write_corruption
-
-                made = write_corruption(gt, spec, 0)
-                if made != inputs:
-                    made.rename(inputs)
+                write_corruption(gt, spec, 0)
         run = a.out / f"run-{name}"
         shutil.rmtree(run, ignore_errors=True)
         gvhc("reconstruct", str(run), "--inputs", str(inputs), "--no-videos")

@@ -20,6 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -93,25 +94,28 @@ def round_trip(kind: str, n: int, objects: bool) -> np.ndarray:
             data = sub.take()
             return data is not None and bool(state_codec.decode_into(data, state, 0.0).crc_ok)
     time.sleep(1.0)
-    out = []
-    for i in range(n + 50):
-        t0 = time.perf_counter()
-        send()
-        while not received():
-            if time.perf_counter() - t0 > 0.1:
-                break
-            time.sleep(0.00005)
-        dt = time.perf_counter() - t0
-        if i >= 50:
-            out.append(dt)
-        time.sleep(0.002)
+    out = _time_round_trips(lambda i: send(), lambda i: received(), n)
     tr.close()
     child.terminate()
     child.wait()
+    return out
+
+
+def _time_round_trips(send: Callable[[int], None], received: Callable[[int], bool], n: int) -> np.ndarray:
+    """(n,) seconds from send(i) until received(i) says the answer is in (0.1 s at most: a lost one), after
+    50 warm-up trips, 2 ms apart."""
+    out = []
+    for i in range(n + 50):
+        t0 = time.perf_counter()
+        send(i)
+        while not received(i):
+            if time.perf_counter() - t0 > 0.1:
+                break
+            time.sleep(0.00005)
+        if i >= 50:
+            out.append(time.perf_counter() - t0)
+        time.sleep(0.002)
     return np.array(out)
-
-
-SDK = "unitree-sdk2py-dimos==1.0.3"  # Unitree's Python SDK as published (BSD-3)
 
 
 def round_trip_sdk(n: int) -> np.ndarray | str:
@@ -121,17 +125,17 @@ def round_trip_sdk(n: int) -> np.ndarray | str:
     from gvhc.bridges.transport import open_transport
     from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowState_, LowStateCodec
     from gvhc.runtime.records import JointCommand
+    from tests.wire_helpers import install_sdk, sdk_env
 
     with tempfile.TemporaryDirectory() as sdk:
-        pip = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--disable-pip-version-check",
-                              "--target", sdk, SDK], capture_output=True, text=True)
-        if pip.returncode != 0:
-            return f"SDK not installed: {pip.stderr.strip()[-300:]}"
+        try:
+            install_sdk(Path(sdk))
+        except RuntimeError as e:
+            return str(e)[-300:]
         dom = 60 + (os.getpid() + 7) % 100
-        env = {k: v for k, v in os.environ.items() if k != "CYCLONEDDS_URI"}
-        env["PYTHONPATH"] = sdk
         child = subprocess.Popen([sys.executable, str(ROOT / "tests" / "sdk_g1_client.py"), str(dom),
-                                  str(n * 0.01 + 20), "echo"], cwd=sdk, env=env, stdout=subprocess.DEVNULL)
+                                  str(n * 0.01 + 20), "echo"], cwd=sdk, env=sdk_env(Path(sdk)),
+                                 stdout=subprocess.DEVNULL)
         tr = open_transport("dds", domain=dom)
         pub, sub = tr.publisher_bytes(TOPIC_LOWCMD, LowCmd_), tr.subscribe_latest_bytes(TOPIC_LOWSTATE, LowState_)
         cmd_codec, state_codec = LowCmdCodec(29), LowStateCodec(29)
@@ -139,21 +143,17 @@ def round_trip_sdk(n: int) -> np.ndarray | str:
         t_wait = time.perf_counter()
         while sub.take() is None and time.perf_counter() - t_wait < 20:
             time.sleep(0.01)
-        out = []
-        for i in range(n + 50):
-            cmd.q[0] = np.float32((i % 1000) * 1e-3 + 0.0005)
-            t0 = time.perf_counter()
+
+        def send(i: int) -> None:
+            cmd.q[0] = np.float32((i % 1000) * 1e-3 + 0.0005)  # the marker the echo carries back
             pub(cmd_codec.encode(cmd, mode_machine=5))
-            while True:
-                data = sub.take()
-                if data is not None and state_codec.decode_into(data, state, 0.0).crc_ok and state.q[0] == cmd.q[0]:
-                    break
-                if time.perf_counter() - t0 > 0.1:
-                    break
-                time.sleep(0.00005)
-            if i >= 50:
-                out.append(time.perf_counter() - t0)
-            time.sleep(0.002)
+
+        def received(i: int) -> bool:
+            data = sub.take()
+            return data is not None and bool(state_codec.decode_into(data, state, 0.0).crc_ok) and \
+                state.q[0] == cmd.q[0]
+
+        out = _time_round_trips(send, received, n)
         tr.close()
         child.terminate()
         child.wait()

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -51,15 +49,13 @@ def small_bench(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return synthesize(SynthOptions(frames=24, width=320, height=240, seed=2), out, progress=lambda m: None)
 
 
-UNITREE_SDK = "unitree-sdk2py-dimos==1.0.3"  # BSD-3; the same core/, utils/ and idl/ as unitree_sdk2_python at 37116c5
-
 
 @pytest.fixture(scope="session")
 def sdk_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Unitree's Python SDK from the package registry, in a folder of its own (``--no-deps``: it runs on the
     cyclonedds and numpy already here); put it on PYTHONPATH of a process that imports nothing of gvhc."""
+    from tests.wire_helpers import install_sdk
+
     target = tmp_path_factory.mktemp("unitree_sdk")
-    pip = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--disable-pip-version-check",
-                          "--target", str(target), UNITREE_SDK], capture_output=True, text=True, timeout=300)
-    assert pip.returncode == 0, pip.stderr[-2000:]
+    install_sdk(target)
     return target

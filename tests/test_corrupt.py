@@ -99,6 +99,7 @@ def test_the_corrupted_copy_keeps_the_ground_truth_and_lowers_the_bit_rate(tmp_p
     src.mkdir()
     f = np.repeat(_frames(T=24, H=96, W=128), 1, axis=0)
     write_video(src / "video.mp4", f, 24.0, 0.0)
+    (src / "synth.json").write_text('{"fps": 24.0, "frames": 24}')
     np.savez(src / "geometry.npz", points=np.zeros((24, 96, 128, 3), np.float32))
     out = write_image_corrupted(src, tmp_path / "gt-h264", image_kinds(("h264",)))
     assert (out / "geometry.npz").read_bytes() == (src / "geometry.npz").read_bytes()

@@ -26,7 +26,7 @@ def _gvhc(*args: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_the_scene_holds_under_image_corruption(kind, small_bench, tmp_path):
-    from gvhc.app.offline_commands import write_corruption
+    from gvhc.offline.synthetic.corruption_spec import write_corruption
 
     gt = tmp_path / "gt"
     gt.symlink_to(small_bench, target_is_directory=True)

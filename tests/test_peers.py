@@ -11,8 +11,7 @@ from gvhc.deploy.wiring import RunOptions, WireOptions, build_run
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.records import RobotState
 from gvhc.safety.state_rules import StreamCheck
-from tests.test_wire_codec import LOOPBACK_XML, _domain
-from tests.wire_helpers import gvhc, until
+from tests.wire_helpers import LOOPBACK_XML, domain_for, gvhc, until
 
 
 def test_a_simulator_profile_is_refused_off_loopback_off_dds_and_off_the_wire():
@@ -41,7 +40,7 @@ def test_crc_zero_is_taken_only_from_a_peer_that_sends_it_and_a_wrong_crc_never(
     from gvhc.bridges.g1_bridge import G1Bridge
     from gvhc.bridges.transport import DdsTransport
 
-    dom = _domain(7)
+    dom = domain_for("peers-crc")
     sim_side, g1_side, peer_side = DdsTransport(dom), DdsTransport(dom), DdsTransport(dom)
     try:
         as_g1 = G1Bridge(g1_cfg, g1_side, publish=False)

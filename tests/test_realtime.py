@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from gvhc.runtime.realtime import RealtimeOptions, default_cpu, enter_tick, prepare, problem_line
+from gvhc.runtime.realtime import default_cpu
 from gvhc.runtime.records import Mode
 from gvhc.deploy.wiring import RunOptions, build_run
 from tests.conftest import ROOT

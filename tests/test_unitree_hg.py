@@ -18,6 +18,7 @@ from gvhc.bridges.crc import crc32_words, crc32_words_table
 from gvhc.bridges.remote import BUTTONS, RemoteEdges, RemoteState, decode_remote, encode_remote, is_zero
 from gvhc.runtime.errors import BridgeError, ConfigError
 from gvhc.runtime.records import JointCommand, RobotState
+from tests.wire_helpers import LOOPBACK_XML
 
 FAST = settings(max_examples=40, deadline=None)
 
@@ -338,12 +339,6 @@ def test_remote_edges_and_loss() -> None:
 
 
 # ------------------------------------------------------------------------------------ real DDS
-LOOPBACK_XML = (
-    "<CycloneDDS><Domain id='any'><General><Interfaces><NetworkInterface name='lo'/></Interfaces>"
-    "<AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto</ParticipantIndex>"
-    "<MaxAutoParticipantIndex>20</MaxAutoParticipantIndex><Peers><Peer address='127.0.0.1'/></Peers>"
-    "</Discovery></Domain></CycloneDDS>"
-)
 
 
 def test_lowcmd_over_cyclone_dds_loopback(monkeypatch: pytest.MonkeyPatch) -> None:

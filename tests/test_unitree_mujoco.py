@@ -9,7 +9,6 @@ elastic band is the gantry."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -22,7 +21,7 @@ from gvhc.robot.config import load_robot_config
 from gvhc.runtime.log_reader import read_log
 from gvhc.runtime.records import Mode
 from tests.conftest import SHARED
-from tests.wire_helpers import POLICY, ROOT, domain_for, gvhc
+from tests.wire_helpers import POLICY, ROOT, domain_for, gvhc, sdk_env
 
 SIM = SHARED / "third_party" / "unitree_mujoco"
 HEADLESS = ROOT / "tests" / "unitree_mujoco_headless.py"
@@ -32,16 +31,14 @@ READY = "<<------------- Sensor"  # its bridge prints the scene once its publish
 class _Sim:
     """unitree_mujoco in a process of its own; ``result()`` is its closing JSON line."""
 
-    def __init__(self, sdk_path: Path, tmp: Path, domain: int, seconds: float, band: tuple[float, float]) -> None:
+    def __init__(self, sdk_path: Path, tmp: Path, domain: int, seconds: float) -> None:
         copy = tmp / "unitree_mujoco"
         (copy / "simulate_python").mkdir(parents=True)
         for f in (SIM / "simulate_python").glob("*.py"):  # the files only: the shipped tree is read-only
             shutil.copyfile(f, copy / "simulate_python" / f.name)
         (copy / "unitree_robots").symlink_to(SIM / "unitree_robots")
-        env = {k: v for k, v in os.environ.items() if k != "CYCLONEDDS_URI"}  # the SDK's own configuration
-        env.update(PYTHONPATH=str(sdk_path), PYTHONDONTWRITEBYTECODE="1")
         self.p = subprocess.Popen([sys.executable, str(HEADLESS), str(copy / "simulate_python"), str(domain),
-                                   str(seconds), *map(str, band)], cwd=tmp, env=env, text=True,
+                                   str(seconds), "band"], cwd=tmp, env=sdk_env(sdk_path), text=True,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         self.lines: list[str] = []
         self.ready = threading.Event()
@@ -80,7 +77,7 @@ def test_the_runtime_drives_unitree_mujoco_as_shipped(tmp_path, sdk_path):
     The band stays up: on the floor neither a PD-only stand nor the walking policy holds under that simulator's
     one-step-late PD (README, "Using it with Unitree's tools"; tests/unitree_mujoco_pd_delay.py)."""
     dom = domain_for("unitree-mujoco")
-    sim = _Sim(sdk_path, tmp_path, dom, seconds=18.0, band=(60.0, 60.0))
+    sim = _Sim(sdk_path, tmp_path, dom, seconds=18.0)
     try:
         sim.wait_ready()
         refused = gvhc("run", "--bridge", "dds", "--domain", str(dom), "--arm", "--duration", "2", "--no-status")

@@ -7,20 +7,18 @@ commands the virtual G1 the way its G1 low-level example does. The SDK side runs
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
-from tests.wire_helpers import POLICY, ROOT, domain_for, gvhc, read_status, start_server, stop
+from tests.wire_helpers import POLICY, ROOT, domain_for, gvhc, read_status, sdk_env, start_server, stop
 
 CLIENT = ROOT / "tests" / "sdk_g1_client.py"
 
 
 def _client(sdk_path: Path, domain: int, seconds: float, mode: str) -> subprocess.Popen:
-    env = {k: v for k, v in os.environ.items() if k != "CYCLONEDDS_URI"}  # the SDK's own Cyclone configuration
-    env["PYTHONPATH"] = str(sdk_path)
-    return subprocess.Popen([sys.executable, str(CLIENT), str(domain), str(seconds), mode], cwd=sdk_path, env=env,
+    return subprocess.Popen([sys.executable, str(CLIENT), str(domain), str(seconds), mode], cwd=sdk_path,
+                            env=sdk_env(sdk_path),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -27,19 +27,13 @@ from gvhc.bridges.sim_messages import GroundTruth_, ground_truth_from_cdr, groun
 from gvhc.runtime.errors import BridgeError, ConfigError
 from gvhc.runtime.records import BasePose, JointCommand, RobotState
 from gvhc.runtime.spatial import quat_to_rpy
-from tests.wire_helpers import until
+from tests.wire_helpers import LOOPBACK_XML, until
 
 FAST = settings(max_examples=40, deadline=None)
 N35 = 35
 # the C layouts as Unitree's C++ structs pack them (4-byte aligned): what the CRC is defined over
 C_LOWCMD = struct.Struct("<2B2x" + "B3x5fI" * N35 + "5I")
 C_LOWSTATE = struct.Struct("<2I2B2xI" + "13fh2x" + "B3x4f2hf7I" * N35 + "40s5I")
-LOOPBACK_XML = (
-    "<CycloneDDS><Domain id='any'><General><Interfaces><NetworkInterface name='lo'/></Interfaces>"
-    "<AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto</ParticipantIndex>"
-    "<MaxAutoParticipantIndex>20</MaxAutoParticipantIndex><Peers><Peer address='127.0.0.1'/></Peers>"
-    "</Discovery></Domain></CycloneDDS>"
-)
 
 
 def f32(x: float) -> float:

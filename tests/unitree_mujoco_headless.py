@@ -8,11 +8,10 @@ What this script changes is only what a user of it sets or lacks here, and none 
     (its physics thread and its SDK bridge run as they are);
   * pygame: imported by its bridge at the top and used only with a joystick: an empty module.
 
-Usage: unitree_mujoco_headless.py SIM_DIR DOMAIN SECONDS [LOWER_AT RELEASE_AT]. With the last two, its elastic band
-(ENABLE_ELASTIC_BAND, its gantry for humanoids) holds the robot 0.1 m over the floor from the start, is lowered from
-LOWER_AT seconds after the first command arrived and let go at RELEASE_AT, by the keys its window takes (8: longer, 9: off); lowering takes 2 s.
-Prints one JSON line at the end: the simulator's base
-position and time, and the steps it took.
+Usage: unitree_mujoco_headless.py SIM_DIR DOMAIN SECONDS [band]. With ``band``, its elastic band
+(ENABLE_ELASTIC_BAND, its gantry for humanoids) holds the robot 0.1 m over the floor all along, set there by the
+key its window takes. Prints one JSON line at the end: the simulator's base position and time, its step, and
+the rate and gaps of the commands its handler took.
 """
 
 from __future__ import annotations
@@ -28,52 +27,28 @@ from pathlib import Path
 
 
 class _NoWindow:
-    """What ``launch_passive`` returns, minus the window: open until the deadline. With a band, the keys a
-    user presses in the real window come from a timetable instead (in sync(), where the viewer thread takes
-    its key events), counted from the first command the simulator applied (its first nonzero ctrl): the user
-    lowers the robot once the controller holds it."""
+    """What ``launch_passive`` returns, minus the window: open until the deadline. The keys a user would
+    press in it (its band's) are pressed in sync(), where the viewer thread takes its key events."""
 
-    def __init__(self, seconds: float, band: tuple[float, float] | None, data, key_callback=None) -> None:
-        self._t0 = time.monotonic()
-        self._deadline = self._t0 + seconds
-        self._data = data
+    def __init__(self, seconds: float, keys: list[int], key_callback=None) -> None:
+        self._deadline = time.monotonic() + seconds
+        self._keys = list(keys) if key_callback is not None else []
         self._press = key_callback
-        self._hang: list[int] = []
-        self._keys: list[tuple[float, int]] = []
-        self._t_cmd: float | None = None
-        if band is not None and key_callback is not None:
-            import mujoco.glfw
-
-            glfw = mujoco.glfw.glfw
-            lower_at, release_at = band
-            # The band (200 N/m to a point 3 m up) starts at rest length 0: a 35 kg robot hangs at 1.28 m.
-            # 8 lengthens it by 0.1 m per press: four at once hang it 0.1 m over the floor; from lower_at three
-            # presses 0.25 s apart set it down slowly (feet down at about 0.4 m/s), then one every 0.1 s hands it
-            # its weight: at 2.2 m the band bears 4 N of a standing robot. Then 9 lets go.
-            self._hang = [glfw.KEY_8] * BAND_HANG
-            down = [lower_at + 0.25 * i for i in range(3)]
-            down += [down[-1] + 0.1 * (i + 1) for i in range(BAND_PRESSES - BAND_HANG - 3)]
-            self._keys = [(t, glfw.KEY_8) for t in down] + [(release_at, glfw.KEY_9)]
-        self.first_command_s: float | None = None  # since the window opened
 
     def is_running(self) -> bool:
         return time.monotonic() < self._deadline
 
     def sync(self) -> None:
-        while self._hang:
-            self._press(self._hang.pop())  # type: ignore[misc]
-        now = time.monotonic()
-        if self._t_cmd is None:
-            if not self._data.ctrl.any():
-                return
-            self._t_cmd = now
-            self.first_command_s = now - self._t0
-        while self._keys and self._keys[0][0] <= now - self._t_cmd:
-            self._press(self._keys.pop(0)[1])  # type: ignore[misc]
+        while self._keys:
+            self._press(self._keys.pop())  # type: ignore[misc]
 
 
-BAND_PRESSES = 22
-BAND_HANG = 4
+def _band_keys() -> list[int]:
+    """The band (200 N/m to a point 3 m up) starts at rest length 0: a 35 kg G1 would hang at 1.28 m. Its
+    key 8 lengthens it by 0.1 m: four presses hang the robot 0.1 m over the floor, where it stays."""
+    import mujoco.glfw
+
+    return [mujoco.glfw.glfw.KEY_8] * 4
 
 
 def _gaps(times: list[float]) -> dict:
@@ -87,8 +62,7 @@ def _gaps(times: list[float]) -> dict:
 
 def main() -> None:
     sim_dir, domain, seconds = Path(sys.argv[1]).resolve(), int(sys.argv[2]), float(sys.argv[3])
-    band = (float(sys.argv[4]), float(sys.argv[5])) if len(sys.argv) > 5 else None
-    simulate_dt = float(os.environ["SIMULATE_DT"]) if "SIMULATE_DT" in os.environ else None
+    band = sys.argv[4:5] == ["band"]
     spec = importlib.util.spec_from_file_location("config", sim_dir / "config.py")
     config = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
     spec.loader.exec_module(config)  # type: ignore[union-attr]
@@ -97,22 +71,15 @@ def main() -> None:
     config.DOMAIN_ID = domain
     config.INTERFACE = "lo"
     config.USE_JOYSTICK = 0
-    config.ENABLE_ELASTIC_BAND = band is not None
-    if simulate_dt is not None:
-        config.SIMULATE_DT = simulate_dt
+    config.ENABLE_ELASTIC_BAND = band
     sys.modules["config"] = config
     sys.modules["pygame"] = types.ModuleType("pygame")
     sys.path.insert(0, str(sim_dir))
 
     import mujoco.viewer
 
-    windows: list[_NoWindow] = []
-
-    def launch_passive(model, data, key_callback=None, **_):
-        windows.append(_NoWindow(seconds, band, data, key_callback))
-        return windows[-1]
-
-    mujoco.viewer.launch_passive = launch_passive
+    mujoco.viewer.launch_passive = lambda model, data, key_callback=None, **_: \
+        _NoWindow(seconds, _band_keys() if band else [], key_callback)
     import unitree_sdk2py_bridge
 
     # counted, not changed: when its command handler ran (its PD is computed there)
@@ -130,8 +97,7 @@ def main() -> None:
         sim[name].join(timeout=seconds + 10)
     d = sim["mj_data"]
     print(json.dumps({"base_pos": [float(v) for v in d.qpos[:3]], "sim_time_s": float(d.time),
-                      "timestep_s": float(sim["mj_model"].opt.timestep), "seconds": seconds,
-                      "first_command_s": windows[0].first_command_s, **_gaps(handled)}), flush=True)
+                      "timestep_s": float(sim["mj_model"].opt.timestep), **_gaps(handled)}), flush=True)
     os._exit(0)  # its publishing threads never stop on their own
 
 

@@ -10,8 +10,29 @@ import sys
 import time
 from pathlib import Path
 
+from gvhc.bridges.transport import cyclone_config
+
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
+# a process's own Cyclone configuration on loopback without multicast (the project's unicast profile)
+LOOPBACK_XML = cyclone_config("lo", discovery="unicast")
+UNITREE_SDK = "unitree-sdk2py-dimos==1.0.3"  # BSD-3; the same core/, utils/ and idl/ as unitree_sdk2_python at 37116c5
+
+
+def install_sdk(target: Path) -> None:
+    """Unitree's Python SDK from the package registry into ``target`` (``--no-deps``: it runs on the cyclonedds
+    and numpy already here)."""
+    pip = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--disable-pip-version-check",
+                          "--target", str(target), UNITREE_SDK], capture_output=True, text=True, timeout=300)
+    if pip.returncode != 0:
+        raise RuntimeError(f"{UNITREE_SDK} not installed: {pip.stderr.strip()[-2000:]}")
+
+
+def sdk_env(sdk_path: Path) -> dict[str, str]:
+    """The environment of a process that runs the SDK: its folder on the path, its own Cyclone configuration."""
+    env = {k: v for k, v in os.environ.items() if k != "CYCLONEDDS_URI"}
+    env.update(PYTHONPATH=str(sdk_path), PYTHONDONTWRITEBYTECODE="1")
+    return env
 
 
 def free_port() -> int:

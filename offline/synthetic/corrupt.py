@@ -8,6 +8,7 @@ formats so the pipeline reads a corrupted copy exactly as it reads estimator out
 
 from __future__ import annotations
 
+import json
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -73,16 +74,25 @@ def corrupt_masks(masks: np.ndarray, c: Corruption, rng: np.random.Generator) ->
     return out
 
 
+def copy_benchmark(src: Path, out: Path, replaced: tuple[str, ...]) -> None:
+    """The files of the benchmark folder src into out, but for those named (the copy writes its own);
+    nothing when out is src (a copy corrupted further in place)."""
+    out.mkdir(parents=True, exist_ok=True)
+    if out.resolve() == src.resolve():
+        return
+    for f in src.iterdir():
+        if f.is_file() and f.name not in replaced:
+            shutil.copy2(f, out / f.name)
+
+
+
 def write_corrupted(gt: Path, out: Path, c: Corruption = DEFAULT) -> Path:
     """A copy of the benchmark folder gt with corrupted geometry.npz and masks.npz (ground truth kept in gt)."""
-    out.mkdir(parents=True, exist_ok=True)
-    for f in gt.iterdir():
-        if f.name not in ("geometry.npz", "masks.npz"):
-            shutil.copy2(f, out / f.name)
+    copy_benchmark(gt, out, ("geometry.npz", "masks.npz"))
     rng = np.random.default_rng(c.seed)
     g = np.load(gt / "geometry.npz")
     pts, ok = corrupt_depth(g["points"], g["valid"], c, rng)
     np.savez(out / "geometry.npz", points=pts, valid=ok)
     np.savez_compressed(out / "masks.npz", masks=corrupt_masks(np.load(gt / "masks.npz")["masks"], c, rng))
-    (out / "corruption.json").write_text(__import__("json").dumps(asdict(c), indent=2))
+    (out / "corruption.json").write_text(json.dumps(asdict(c), indent=2))
     return out

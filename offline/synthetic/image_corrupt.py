@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gvhc.offline.synthetic.corrupt import copy_benchmark
 from gvhc.runtime.errors import ConfigError
 
 
@@ -78,9 +79,11 @@ def _line_kernel(length: float, angle: float) -> np.ndarray:
     return k / max(float(k.sum()), 1e-9)
 
 
-def _shimmer_maps(h: int, w: int, amp_px: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """cv2.remap maps for a smooth random displacement of amplitude amp_px (a few waves across the frame)."""
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+def _shimmer_maps(v: np.ndarray, u: np.ndarray, amp_px: float, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps for a smooth random displacement of amplitude amp_px (a few waves across the frame);
+    v, u: (H, W) float32 pixel grids."""
+    h, w = u.shape
     dx = np.zeros((h, w), np.float32)
     dy = np.zeros((h, w), np.float32)
     for _ in range(3):
@@ -101,10 +104,11 @@ def corrupt_frames(frames: np.ndarray, c: ImageCorruption, rng: np.random.Genera
         rng.normal(0.0, c.exposure_flicker, T)
     wb = rng.normal(0.0, c.white_balance_flicker, (T, 3))
     out = np.empty_like(frames)
+    v, u = np.mgrid[0:H, 0:W].astype(np.float32)
     for t in range(T):
         img = frames[t].astype(np.float32)
         if c.shimmer_px > 0:
-            mx, my = _shimmer_maps(H, W, c.shimmer_px * px, rng)
+            mx, my = _shimmer_maps(v, u, c.shimmer_px * px, rng)
             img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
         if c.blur_px * px > 0.5:
             img = cv2.filter2D(img, -1, _line_kernel(c.blur_px * px, rng.uniform(0, np.pi)),
@@ -128,23 +132,23 @@ def write_video(path: Path, frames: np.ndarray, fps: float, kbps: float) -> None
             w.append_data(f)
 
 
+def _benchmark(src: Path) -> tuple[dict, np.ndarray]:
+    """(synth.json, (T, H, W, 3) frames) of a gvhc synth folder, or an error naming what is missing."""
+    from gvhc.offline.reconstruct import frames_rgb
+
+    for name in ("synth.json", "video.mp4"):
+        if not (src / name).is_file():
+            raise ConfigError(f"{src / name}: missing (a gvhc synth folder has one)")
+    return json.loads((src / "synth.json").read_text()), frames_rgb(src / "video.mp4")
+
+
 def write_image_corrupted(src: Path, out: Path, c: ImageCorruption = IMAGE_DEFAULT) -> Path:
     """A copy of the benchmark folder ``src`` (a gvhc synth output, or its depth-corrupted copy; ``out`` may be
     ``src`` itself) whose video is corrupted by ``c``; every other file as it is, plus ``image_corruption.json``."""
-    import imageio.v2 as iio
-
-    video = src / "video.mp4"
-    if not video.is_file():
-        raise ConfigError(f"{video}: missing (a gvhc synth folder has one)")
-    out.mkdir(parents=True, exist_ok=True)
-    if out.resolve() != src.resolve():  # in place: a copy that already holds corrupted depth
-        for f in src.iterdir():
-            if f.is_file() and f.name != "video.mp4":
-                shutil.copy2(f, out / f.name)
-    with iio.get_reader(video) as r:
-        fps = float(r.get_meta_data().get("fps", 24.0))
-        frames = np.stack([f for f in r])
-    write_video(out / "video.mp4", corrupt_frames(frames, c, np.random.default_rng(c.seed)), fps, c.h264_kbps)
+    meta, frames = _benchmark(src)
+    copy_benchmark(src, out, ("video.mp4",))
+    write_video(out / "video.mp4", corrupt_frames(frames, c, np.random.default_rng(c.seed)), float(meta["fps"]),
+                c.h264_kbps)
     (out / "image_corruption.json").write_text(json.dumps(asdict(c), indent=2) + "\n")
     return out
 
@@ -162,13 +166,9 @@ def write_frame_rate_changed(src: Path, out: Path, dst_fps: float) -> Path:
     """A benchmark folder whose clip plays at dst_fps, each frame the nearest of ``src`` (repeated or dropped:
     judder). Every per-frame file (video, point maps, masks, intrinsics, cameras, robot) is resampled alike,
     so the copy is its own ground truth (evaluate it with ``--gt`` the copy); synth.json says the new rate."""
-    import imageio.v2 as iio
-
-    meta = json.loads((src / "synth.json").read_text())
-    m = frame_map(int(meta["frames"]), float(meta["fps"]), dst_fps)
+    meta, frames = _benchmark(src)
+    m = frame_map(len(frames), float(meta["fps"]), dst_fps)
     out.mkdir(parents=True, exist_ok=True)
-    with iio.get_reader(src / "video.mp4") as r:
-        frames = np.stack([f for f in r])
     write_video(out / "video.mp4", frames[m], dst_fps, 0.0)
     g = np.load(src / "geometry.npz")
     np.savez(out / "geometry.npz", points=g["points"][m], valid=g["valid"][m])
