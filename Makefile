@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup test demo bench bench-reconstruct bench-train clean
+.PHONY: setup setup-mjlab mjlab-fixtures test demo bench bench-reconstruct bench-train clean
 
 setup: $(STAMP)
 
@@ -20,6 +20,25 @@ $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
 	$(VENV)/bin/gvhc assets fetch --robot g1_29dof
 	touch $(STAMP)
+
+# mjlab 1.6.0 in its own venv (it pins mujoco~=3.11 and rsl-rl-lib 5.4.2); its Warp kernels cached under
+# the project's cache
+MJLAB_VENV := .venv-mjlab
+MJLAB_ENV := WARP_CACHE_PATH=$(HOME)/.cache/gvhc/warp CUDA_VISIBLE_DEVICES=
+setup-mjlab: $(MJLAB_VENV)/.setup-done
+
+$(MJLAB_VENV)/.setup-done: requirements-mjlab.lock scripts/setup-mjlab.sh
+	MJLAB_VENV=$(MJLAB_VENV) bash scripts/setup-mjlab.sh
+	touch $@
+
+# tests/fixtures/mjlab: a tracking policy trained and exported by mjlab itself (CPU, ~1 min after the first
+# Warp compile) on a short stepping reference, and the observations mjlab computed while playing it
+mjlab-fixtures: setup setup-mjlab
+	rm -rf out/mjlab-fixture
+	$(VENV)/bin/gvhc reference-from-run out/mjlab-fixture/run --stand 0.5 --step 1.0
+	$(VENV)/bin/gvhc export-mjlab out/mjlab-fixture/run --out out/mjlab-fixture/mjlab
+	$(MJLAB_ENV) $(MJLAB_VENV)/bin/python scripts/mjlab_fixtures.py --motion out/mjlab-fixture/mjlab/motion.npz \
+		--out tests/fixtures/mjlab --iterations 2 --num-envs 8 --steps 20
 
 test: setup
 	$(PY) -m pytest -p no:cacheprovider tests

@@ -51,7 +51,7 @@ class MujocoBridge:
         self.opts = opts or SimOptions()
         self.model, self.idx = build_model(cfg, self.opts)
         self._dt = float(self.model.opt.timestep)
-        self.data = mujoco.MjData(self.model)
+        self._explicit = self.opts.pd_model == "explicit"
         n = cfg.n
         self._n = n
         act = self.idx.active
@@ -77,11 +77,12 @@ class MujocoBridge:
         self._R_imu_base = R.reshape(3, 3).T.copy()
         self._imu_is_base = bool(np.allclose(self._q_base_imu, [1.0, 0.0, 0.0, 0.0], atol=1e-12))
         self._all_active = bool(act.all())
+        self._acc_adr = self.idx.imu_acc_adr
+        self.data = mujoco.MjData(self.model)  # after the addresses: setting it binds the views below
         # what read() and ground_truth() return, refilled in place every call (the contract: valid until the
         # next call; copy to keep)
         self._state = RobotState.packed_zeros(n)
         self._gt = BasePose()
-        self._vel_w = np.zeros(3)
         self._quat_inv = np.zeros(4)
         self._tau = np.zeros(na)  # explicit PD scratch
         self._tmp = np.zeros(na)
@@ -119,6 +120,20 @@ class MujocoBridge:
         self._tick = 0
         self._steps = 0
 
+    @property
+    def data(self) -> mujoco.MjData:
+        return self._data
+
+    @data.setter
+    def data(self, d: mujoco.MjData) -> None:
+        """Bind the hot path's views of d's arrays once: ``d.qpos`` makes a new array object at each access
+        (~0.3 us), and slicing it another; the buffers themselves live as long as d (a reset keeps them)."""
+        self._data = d
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        self._act_force = d.actuator_force
+        self._pos_w, self._quat_w, self._vel_w_view, self._rate_b = d.qpos[0:3], d.qpos[3:7], d.qvel[0:3], d.qvel[3:6]
+        self._acc_view = d.sensordata[self._acc_adr : self._acc_adr + 3]
+
     # -- the contract ----------------------------------------------------------------------------------
     @property
     def clock(self) -> Clock:
@@ -136,27 +151,25 @@ class MujocoBridge:
             if self._wall_offset is None:
                 self._wall_offset = self._clock.now() - self.sim_time
             self.step_until(self._clock.now() - self._wall_offset)
-        d = self.data
         st = self._state
         if self._all_active:  # one gather per array, straight into the state's arrays
-            d.qpos.take(self._qadr, out=st.q)
-            d.qvel.take(self._vadr, out=st.dq)
-            d.actuator_force.take(self._aid, out=st.tau_est)
+            self._qpos.take(self._qadr, out=st.q)
+            self._qvel.take(self._vadr, out=st.dq)
+            self._act_force.take(self._aid, out=st.tau_est)
         else:
-            st.q[self._act] = d.qpos[self._qadr]
-            st.dq[self._act] = d.qvel[self._vadr]
-            st.tau_est[self._act] = d.actuator_force[self._aid]
-        i = self.idx
+            st.q[self._act] = self._qpos[self._qadr]
+            st.dq[self._act] = self._qvel[self._vadr]
+            st.tau_est[self._act] = self._act_force[self._aid]
         self._tick += 1
         # MuJoCo fills sensordata before integrating, so after mj_step it is one physics step old; orientation
         # and rate are taken from the integrated state instead (the IMU site is rigid on the base body)
         if self._imu_is_base:
-            st.quat_wxyz[:] = d.qpos[3:7]
-            st.gyro[:] = d.qvel[3:6]
+            np.copyto(st.quat_wxyz, self._quat_w)
+            np.copyto(st.gyro, self._rate_b)
         else:
-            mujoco.mju_mulQuat(st.quat_wxyz, d.qpos[3:7], self._q_base_imu)
-            np.matmul(self._R_imu_base, d.qvel[3:6], out=st.gyro)
-        st.acc[:] = d.sensordata[i.imu_acc_adr : i.imu_acc_adr + 3]
+            mujoco.mju_mulQuat(st.quat_wxyz, self._quat_w, self._q_base_imu)
+            np.matmul(self._R_imu_base, self._rate_b, out=st.gyro)
+        np.copyto(st.acc, self._acc_view)
         st.t = self.sim_time
         st.tick = self._tick
         st.remote = _NO_REMOTE
@@ -184,13 +197,12 @@ class MujocoBridge:
 
     def ground_truth(self) -> BasePose:
         """The pelvis pose and body-frame velocity now: one BasePose, refilled each call."""
-        d, gt = self.data, self._gt
-        gt.pos_w[:] = d.qpos[0:3]
-        gt.quat_wxyz[:] = d.qpos[3:7]
+        gt = self._gt
+        np.copyto(gt.pos_w, self._pos_w)
+        np.copyto(gt.quat_wxyz, self._quat_w)
         # free-joint linear velocity is in the world frame; rotate it into the pelvis frame
         mujoco.mju_negQuat(self._quat_inv, gt.quat_wxyz)
-        self._vel_w[:] = d.qvel[0:3]
-        mujoco.mju_rotVecQuat(gt.lin_vel_b, self._vel_w, self._quat_inv)
+        mujoco.mju_rotVecQuat(gt.lin_vel_b, self._vel_w_view, self._quat_inv)
         return gt
 
     def close(self) -> None:
@@ -199,22 +211,21 @@ class MujocoBridge:
     # -- physics ------------------------------------------------------------------------------------------
     def step(self) -> None:
         """One physics step with the motor law of the current command."""
-        d = self.data
-        if self.opts.pd_model == "explicit":
+        if self._explicit:
             tau, tmp = self._tau, self._tmp
-            d.qpos.take(self._qadr, out=tau)
+            self._qpos.take(self._qadr, out=tau)
             np.subtract(self._q_des, tau, out=tau)
             np.multiply(tau, self._kp, out=tau)
-            d.qvel.take(self._vadr, out=tmp)
+            self._qvel.take(self._vadr, out=tmp)
             np.subtract(self._dq_des, tmp, out=tmp)
             np.multiply(tmp, self._kd, out=tmp)
             tau += tmp
             tau += self._tau_ff
             np.clip(tau, self._neg_effort, self._effort, out=tau)
-            d.ctrl[self._aid] = tau
+            self._ctrl[self._aid] = tau
         else:
-            d.ctrl[self._aid] = self._kp * self._q_des + self._kd * self._dq_des + self._tau_ff
-        mujoco.mj_step(self.model, d)
+            self._ctrl[self._aid] = self._kp * self._q_des + self._kd * self._dq_des + self._tau_ff
+        mujoco.mj_step(self.model, self._data)
         self._steps += 1
 
     def step_until(self, t: float) -> None:

@@ -16,6 +16,7 @@ from gvhc.runtime.spatial import quat_yaw, yaw_rotate
 from gvhc.runtime.onnx_policy import OnnxPolicy
 from gvhc.runtime.policy_config import PolicyConfig
 from gvhc.runtime.records import NO_STEP_INFO, JointCommand, RobotState, StepInfo
+from gvhc.robot.anchor_chain import AnchorChain
 from gvhc.robot.config import RobotConfig
 
 
@@ -111,13 +112,14 @@ class PolicyController:
         self.motion_frame = -1
         self.motion_done = False
         self.motion_ended = False  # True on the policy tick that first observed the last frame (logged once)
+        self._chain: AnchorChain | None = None  # base -> anchor joints, when the anchor is above the base
         if self.motion is not None:
             assert cfg.motion is not None
             if cfg.motion.anchor_body != robot.base_body:
-                raise ConfigError(
-                    f"{cfg.source}: motion.anchor_body {cfg.motion.anchor_body!r}: the anchor must be the base "
-                    f"body {robot.base_body!r}: the IMU measures it"
-                )
+                try:
+                    self._chain = AnchorChain.for_robot(robot, cfg.motion.anchor_body)
+                except ConfigError as e:
+                    raise ConfigError(f"{cfg.source}: motion.anchor_body {cfg.motion.anchor_body!r}: {e}") from None
             self._anchor_quat = self.motion.anchor_quat_wxyz.copy()  # yaw-aligned at each engage
             self._motion_k = 0
 
@@ -134,7 +136,7 @@ class PolicyController:
         self._steps = 0
         if self.motion is not None:
             ref = self.motion.anchor_quat_wxyz
-            self._anchor_quat[:] = yaw_rotate(ref, quat_yaw(state.quat_wxyz) - quat_yaw(ref[0]))
+            self._anchor_quat[:] = yaw_rotate(ref, quat_yaw(self._robot_anchor(state)) - quat_yaw(ref[0]))
             self._motion_k = 0
             self.motion_frame = -1
             self.motion_done = self.motion_ended = False
@@ -160,6 +162,8 @@ class PolicyController:
             self._ctx.phase_time = self._steps * self.cfg.policy_dt
             time_step = 0
             if self.motion is not None:
+                if self._chain is not None:
+                    self._ctx.robot_anchor_quat_wxyz = self._robot_anchor(state)
                 time_step = self._motion_k
                 self._set_motion_frame(min(time_step, self.motion.n_frames - 1))
                 self._motion_k += 1
@@ -184,6 +188,12 @@ class PolicyController:
         if self.velocity.refused:
             info = self._refusal(info)
         return info
+
+    def _robot_anchor(self, state: RobotState) -> np.ndarray:
+        """(4,) the robot's anchor orientation in world: the IMU's, carried up the chain when needed."""
+        if self._chain is None:
+            return state.quat_wxyz
+        return self._chain.anchor_quat_w(state.quat_wxyz, state.q)
 
     def _refusal(self, info: StepInfo) -> StepInfo:
         """Log the refused velocity commands as a safety event (this tick's own event, if any, goes first)."""

@@ -39,7 +39,8 @@ class ObsContext:
     action; phase_time: seconds since the policy engaged, counted in policy steps (first step: policy_dt).
     A motion-tracking policy's reference at this step's frame: motion_joint_pos, motion_joint_vel
     (n_policy,) in the policy's joint order [rad, rad/s]; motion_anchor_quat_wxyz (4,) the reference
-    anchor's world orientation, already yaw-aligned to the robot (see PolicyController).
+    anchor's world orientation, already yaw-aligned to the robot (see PolicyController);
+    robot_anchor_quat_wxyz (4,) the robot's own anchor in world when the anchor is not the base body.
     """
 
     command: np.ndarray
@@ -48,6 +49,7 @@ class ObsContext:
     motion_joint_pos: np.ndarray | None = None
     motion_joint_vel: np.ndarray | None = None
     motion_anchor_quat_wxyz: np.ndarray | None = None
+    robot_anchor_quat_wxyz: np.ndarray | None = None  # the robot's anchor when it is not the base (the IMU's)
 
 
 @dataclass(slots=True)
@@ -99,14 +101,27 @@ class ObservationBuilder:
         self._ids = np.asarray(motor_ids, dtype=np.int64)
         self._default = np.asarray(default_q, dtype=np.float64)
         dims = term_dims(cfg, len(self._ids))
+        # every term's current value is a slice of one raw buffer, so clip and scale are one pass each over
+        # all terms (per-element bounds: +-inf where a term has no clip) instead of two calls per term
+        width = sum(dims[t.name] for t in cfg.observations)
+        self._raw = np.zeros(width)
+        self._scale = np.ones(width)
+        self._lo = np.full(width, -np.inf)
+        self._hi = np.full(width, np.inf)
         self._terms: list[_Term] = []
+        at = 0
         for t in cfg.observations:
             dim = dims[t.name]
             if isinstance(t.scale, list) and len(t.scale) != dim:
                 raise ConfigError(f"{cfg.source}: observation {t.name}: scale has {len(t.scale)} values, "
                                   f"the term has {dim}")
             scale = np.broadcast_to(np.asarray(t.scale, dtype=np.float64), (dim,)).copy()
-            self._terms.append(_Term(t, dim, scale, np.zeros(dim), np.zeros((t.history, dim))))
+            self._scale[at : at + dim] = scale
+            if t.clip is not None:
+                self._lo[at : at + dim], self._hi[at : at + dim] = -t.clip, t.clip
+            self._terms.append(_Term(t, dim, scale, self._raw[at : at + dim], np.zeros((t.history, dim))))
+            at += dim
+        self._no_history = all(t.cfg.history == 1 for t in self._terms)  # then raw is laid out as the output
         self.dim = sum(t.dim * t.cfg.history for t in self._terms)
         self._out = np.zeros(self.dim, dtype=np.float32)
 
@@ -141,8 +156,10 @@ class ObservationBuilder:
         elif name == "motion_joint_vel":
             v[:] = ctx.motion_joint_vel
         elif name == "motion_anchor_ori_b":
-            # the robot's anchor is its base body, whose orientation the IMU measures
-            v[:] = anchor_ori_b(state.quat_wxyz, ctx.motion_anchor_quat_wxyz)
+            # the robot's anchor: its base body, whose orientation the IMU measures, or a body above it
+            # (mjlab's torso_link) that the controller puts in the context from the IMU and the joints
+            robot = state.quat_wxyz if ctx.robot_anchor_quat_wxyz is None else ctx.robot_anchor_quat_wxyz
+            v[:] = anchor_ori_b(robot, ctx.motion_anchor_quat_wxyz)
         else:  # gait_phase
             period = t.cfg.period or 1.0
             a = 2.0 * math.pi * ((ctx.phase_time % period) / period)
@@ -150,15 +167,18 @@ class ObservationBuilder:
 
     def build(self, state: RobotState, ctx: ObsContext) -> np.ndarray:
         """The (dim,) float32 observation; the returned array is reused by the next call."""
-        i = 0
-        out = self._out
         for t in self._terms:
             self._compute(t, state, ctx)
-            v = t.buf
-            if t.cfg.clip is not None:
-                np.clip(v, -t.cfg.clip, t.cfg.clip, out=v)
-            v *= t.scale
-            h = t.history
+        raw, out = self._raw, self._out
+        np.minimum(raw, self._hi, out=raw)
+        np.maximum(raw, self._lo, out=raw)
+        np.multiply(raw, self._scale, out=raw)
+        if self._no_history:
+            np.copyto(out, raw, casting="same_kind")
+            return out
+        i = 0
+        for t in self._terms:
+            v, h = t.buf, t.history
             if h.shape[0] == 1:
                 out[i : i + t.dim] = v
                 i += t.dim

@@ -13,7 +13,9 @@ import numpy as np
 import onnxruntime as ort
 
 from gvhc.runtime.errors import PolicyError
-from gvhc.runtime.policy_config import PolicyConfig, policy_config_from_metadata
+from gvhc.runtime.mjlab_metadata import is_mjlab_metadata, mjlab_policy_config
+from gvhc.runtime.policy_config import (METADATA_KEY, MotionConfig, OnnxIO, PolicyConfig, policy_config_from_data,
+                                        policy_config_from_metadata)
 
 
 def _session(path: Path) -> ort.InferenceSession:
@@ -28,6 +30,54 @@ def _session(path: Path) -> ort.InferenceSession:
         return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
     except Exception as e:  # onnxruntime raises its own Fail/InvalidGraph types
         raise PolicyError(f"{path}: onnxruntime cannot load it: {str(e).splitlines()[0][:300]}") from None
+
+
+def reference_length(sess: ort.InferenceSession, obs_input: str, time_step_input: str, outputs: list[str]) -> int:
+    """Frames T of the reference a tracking graph holds: it clamps time_step to T - 1, so T - 1 is the
+    first step whose outputs equal those far past the end (found by doubling, then bisection: ~2 log2 T
+    runs). A reference that ends on repeated frames counts them as one: holding them is the same motion."""
+    width = _static_shape(next(i.shape for i in sess.get_inputs() if i.name == obs_input))[-1] or 1
+    obs = np.zeros((1, width), dtype=np.float32)
+
+    def frame(k: int) -> list[np.ndarray]:
+        return sess.run(outputs, {obs_input: obs, time_step_input: np.array([[k]], np.float32)})
+
+    far = frame(1 << 24)  # float32 holds integers exactly up to 2^24
+
+    def at_end(k: int) -> bool:
+        return all(np.array_equal(a, b) for a, b in zip(frame(k), far))
+
+    hi = 1
+    while not at_end(hi - 1):
+        hi *= 2
+        if hi > 1 << 24:
+            raise PolicyError(f"input {time_step_input!r}: the reference never stops changing (no clamp?)")
+    lo = max(hi // 2, 1)  # T is in [lo, hi]: at_end(hi - 1) holds, and at_end(lo - 2) does not
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if at_end(mid - 1):
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+def _config_from_metadata(path: Path, sess: ort.InferenceSession) -> PolicyConfig:
+    """The config the ONNX carries: the project's own entry, or mjlab's exporter keys."""
+    meta = dict(sess.get_modelmeta().custom_metadata_map)
+    if METADATA_KEY in meta or not is_mjlab_metadata(meta):
+        return policy_config_from_metadata(path, meta)
+    n_frames = None
+    if "motion" in meta.get("command_names", "").split(","):
+        mo = MotionConfig.model_fields
+        try:
+            n_frames = reference_length(sess, OnnxIO().obs_input, mo["time_step_input"].default,
+                                        [mo["joint_pos_output"].default, mo["joint_vel_output"].default,
+                                         mo["body_quat_output"].default])
+        except Exception as e:  # onnxruntime's own errors: a graph without mjlab's inputs/outputs
+            raise PolicyError(f"{path}: mjlab tracking metadata, but the graph's reference cannot be read: "
+                              f"{str(e).splitlines()[0][:300]}") from None
+    return policy_config_from_data(mjlab_policy_config(path, meta, n_frames=n_frames), f"{path}[mjlab metadata]")
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
@@ -64,7 +114,7 @@ class OnnxPolicy:
         self.path = Path(path)
         self._sess = _session(self.path)
         if cfg is None:
-            cfg = policy_config_from_metadata(self.path, dict(self._sess.get_modelmeta().custom_metadata_map))
+            cfg = _config_from_metadata(self.path, self._sess)
         self.cfg = cfg
         inputs = {i.name: _static_shape(i.shape) for i in self._sess.get_inputs()}
         outputs = {o.name: _static_shape(o.shape) for o in self._sess.get_outputs()}

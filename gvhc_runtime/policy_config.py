@@ -179,7 +179,8 @@ class PolicyConfig(_Strict):
         return json.dumps(self.model_dump(mode="json"), separators=(",", ":"))
 
 
-def _validate(data: dict, where: str) -> PolicyConfig:
+def policy_config_from_data(data: dict, where: str) -> PolicyConfig:
+    """Validate config data (from a YAML, a metadata entry, a foreign format's reader); ``where`` names it."""
     try:
         cfg = PolicyConfig.model_validate(data)
     except ValidationError as e:
@@ -189,17 +190,17 @@ def _validate(data: dict, where: str) -> PolicyConfig:
 
 def load_policy_config(path: str | Path) -> PolicyConfig:
     p = Path(path)
-    return _validate(load_yaml(p), str(p))
+    return policy_config_from_data(load_yaml(p), str(p))
 
 
 def policy_config_from_metadata(onnx_path: str | Path, metadata: dict[str, str]) -> PolicyConfig:
     if METADATA_KEY not in metadata:
         raise ConfigError(
-            f"{onnx_path}: no policy config given and the ONNX metadata has no {METADATA_KEY!r} entry; "
-            f"pass --policy-config C.yaml"
+            f"{onnx_path}: no policy config given, and the ONNX metadata has neither a {METADATA_KEY!r} entry "
+            f"nor mjlab's keys (joint_names, joint_stiffness, observation_names, ...); pass --policy-config C.yaml"
         )
     try:
         data = json.loads(metadata[METADATA_KEY])
     except json.JSONDecodeError as e:
         raise ConfigError(f"{onnx_path}: metadata {METADATA_KEY!r} is not valid JSON: {e}") from None
-    return _validate(data, f"{onnx_path}[metadata {METADATA_KEY}]")
+    return policy_config_from_data(data, f"{onnx_path}[metadata {METADATA_KEY}]")

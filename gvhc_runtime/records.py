@@ -6,11 +6,12 @@ Quaternions are ``wxyz``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
+
+from gvhc.runtime.small_arrays import all_finite
 
 REMOTE_BYTES = 40
 
@@ -152,7 +153,7 @@ class JointCommand:
 
     def is_finite(self) -> bool:
         if self.packed is not None:
-            return math.isfinite(float(self.packed.sum()))
+            return all_finite(self.packed.ravel())
         return bool(
             np.isfinite(self.q).all()
             and np.isfinite(self.dq).all()

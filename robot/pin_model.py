@@ -287,6 +287,33 @@ class PinModel:
                 below.append((a, b, float(dists[i])))
         return CollisionReport(float(dmin), self.active_pairs[k], below)
 
+    def reach_bounds(self) -> np.ndarray:
+        """(n,) [m] per motor slot: an upper bound on how far any point of any collision geom moved by that
+        joint lies from the joint's origin, over every configuration (0 for locked slots).
+
+        A change dq of the joints moves a geom relative to any other by at most sum_j R_j |dq_j| (each joint
+        rotates the geoms below it about an axis through its origin, a point at r from it by at most r |dq_j|,
+        and a common ancestor moves both geoms rigidly), so no pair's signed distance changes by more. The
+        bound per geom is the chain of joint offsets from joint j down to the geom's joint, plus the geom's
+        offset and its bounding sphere: lengths, not angles, so no configuration can exceed it.
+        """
+        m, gm = self.model, self.geom_model
+        reach_of_joint = np.zeros(m.njoints)
+        for g in gm.geometryObjects:
+            geo = g.geometry
+            geo.computeLocalAABB()
+            extent = (float(np.linalg.norm(g.placement.translation)) + float(np.linalg.norm(geo.aabb_center))
+                      + float(geo.aabb_radius) + float(geo.getSweptSphereRadius()))
+            # walk up from the geom's joint, adding each joint's offset from its parent on the way
+            j, length = int(g.parentJoint), 0.0
+            while j > 0:
+                reach_of_joint[j] = max(reach_of_joint[j], length + extent)
+                length += float(np.linalg.norm(m.jointPlacements[j].translation))
+                j = int(m.parents[j])
+        out = np.zeros(self.cfg.n)
+        out[self._active_slots] = reach_of_joint[self._joint_of_slot[self._active_slots]]
+        return out
+
     def distance_jacobians(
         self, q_motor: np.ndarray, pairs: Sequence[tuple[str, str]] | None = None
     ) -> DistanceJacobians:

@@ -6,13 +6,12 @@ torque clamp, then the joint-limit clamp last, so a target always ends inside th
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from gvhc.runtime.records import JointCommand, RobotState
 from gvhc.robot.config import RobotConfig
-from gvhc.safety.state_rules import joint_names
+from gvhc.runtime.small_arrays import all_finite, all_true, any_true, max_of, min_of
+from gvhc.safety.state_rules import MaskNames, joint_names
 from gvhc.safety.verdict import Level, Verdict
 
 
@@ -33,6 +32,12 @@ class TargetRateLimit:
         self._prev_q = np.zeros(cfg.n)
         self._prev_driven = np.zeros(cfg.n, dtype=bool)
         self.all_driven = False  # every joint was driven (kp > 0) in the last sent command
+        self._ref = np.empty(cfg.n)  # scratch of apply()
+        self._dq = np.empty(cfg.n)
+        self._size = np.empty(cfg.n)
+        self._over = np.empty(cfg.n, dtype=bool)
+        self._driven = np.empty(cfg.n, dtype=bool)
+        self._names = MaskNames(cfg)
 
     def reference(self, state: RobotState, out: np.ndarray) -> np.ndarray:
         """(n,) where each target steps from: the last sent target where it was driven, else the measured q."""
@@ -41,21 +46,26 @@ class TargetRateLimit:
         return out
 
     def apply(self, state: RobotState, cmd: JointCommand) -> Verdict | None:
-        ref = np.where(self._prev_driven, self._prev_q, state.q)
-        step = cmd.q - ref
-        over = (np.abs(step) > self._step) & (cmd.kp > 0)
-        verdict = None
-        if over.any():
-            worst = float(np.abs(step[over]).max())
-            np.copyto(cmd.q, ref + np.clip(step, -self._step, self._step), where=over)
-            verdict = Verdict(Level.CLAMPED, "target_step", f"target step of {worst:.3f} rad in one tick limited "
-                              f"to {self._step:.3f} rad", joint_names(self.cfg, over), {"max_step_rad": worst})
-        return verdict
+        ref, step, size, over = self.reference(state, self._ref), self._dq, self._size, self._over
+        np.subtract(cmd.q, ref, out=step)
+        np.abs(step, out=size)
+        np.greater(size, self._step, out=over)
+        np.logical_and(over, np.greater(cmd.kp, 0.0, out=self._driven), out=over)
+        if not any_true(over):
+            return None
+        np.copyto(size, 0.0, where=np.logical_not(over, out=self._driven))  # only the limited joints count
+        worst = max_of(size)
+        np.minimum(step, self._step, out=step)
+        np.maximum(step, -self._step, out=step)
+        np.add(ref, step, out=step)
+        np.copyto(cmd.q, step, where=over)
+        return Verdict(Level.CLAMPED, "target_step", f"target step of {worst:.3f} rad in one tick limited "
+                       f"to {self._step:.3f} rad", self._names(over), {"max_step_rad": worst})
 
     def sent(self, cmd: JointCommand) -> None:
         """Remember what finally went out (after every other rule)."""
-        self._prev_q[:] = cmd.q
-        self.all_driven = bool(cmd.kp.min() > 0.0)
+        np.copyto(self._prev_q, cmd.q)
+        self.all_driven = min_of(cmd.kp) > 0.0
         if self.all_driven:
             self._prev_driven.fill(True)
         else:
@@ -94,45 +104,90 @@ class TorqueClamp:
     def __init__(self, cfg: RobotConfig) -> None:
         self.cfg = cfg
         self._effort = cfg.effort_limit
+        self._neg_effort = -self._effort
+        self._names = MaskNames(cfg)
+        n = cfg.n
+        # scratch: the engage of a policy can need this clamp on one tick in four for half a second
+        self._tau, self._rest, self._gain, self._size, self._lo, self._hi = (np.empty(n) for _ in range(6))
+        self._over, self._driven, self._move, self._b = (np.empty(n, dtype=bool) for _ in range(4))
 
     def apply(self, state: RobotState, cmd: JointCommand) -> Verdict | None:
-        tau = cmd.kp * (cmd.q - state.q) + cmd.kd * (cmd.dq - state.dq) + cmd.tau
-        over = np.abs(tau) > self._effort
-        if not over.any():
-            return None
-        driven = cmd.kp > 0
-        lo, hi = torque_bounds(state, cmd, self._effort)
+        # the arithmetic of torque_bounds, operation for operation (a walk is chaotic in the last bits),
+        # over preallocated scratch
+        tau, rest, gain, size, lo, hi = self._tau, self._rest, self._gain, self._size, self._lo, self._hi
+        over, driven, move, b = self._over, self._driven, self._move, self._b
         q = cmd.q
-        move = driven & ((q < lo) | (q > hi))
-        shift = float(np.maximum(lo - q, q - hi)[move].max()) if move.any() else 0.0
-        np.copyto(q, np.clip(q, lo, hi), where=move)
-        soft = over & ~driven
-        if soft.any():
+        np.subtract(q, state.q, out=tau)
+        np.multiply(cmd.kp, tau, out=tau)
+        np.subtract(cmd.dq, state.dq, out=rest)
+        np.multiply(cmd.kd, rest, out=rest)
+        np.add(tau, rest, out=tau)
+        np.add(tau, cmd.tau, out=tau)
+        np.abs(tau, out=size)
+        np.greater(size, self._effort, out=over)
+        if not any_true(over):
+            return None
+        np.copyto(size, 0.0, where=np.logical_not(over, out=b))
+        max_torque = max_of(size)
+        np.add(rest, cmd.tau, out=rest)  # kd (dq* - dq) + tau_ff
+        np.greater(cmd.kp, 0.0, out=driven)
+        np.copyto(gain, cmd.kp)
+        np.copyto(gain, 1.0, where=np.logical_not(driven, out=b))
+        np.subtract(self._neg_effort, rest, out=lo)
+        np.divide(lo, gain, out=lo)
+        np.add(state.q, lo, out=lo)
+        np.subtract(self._effort, rest, out=hi)
+        np.divide(hi, gain, out=hi)
+        np.add(state.q, hi, out=hi)
+        np.less(q, lo, out=move)
+        np.logical_or(move, np.greater(q, hi, out=b), out=move)
+        np.logical_and(move, driven, out=move)
+        shift = 0.0
+        if any_true(move):
+            np.subtract(lo, q, out=size)
+            np.maximum(size, np.subtract(q, hi, out=gain), out=size)
+            np.copyto(size, -np.inf, where=np.logical_not(move, out=b))
+            shift = max_of(size)
+            np.maximum(q, lo, out=gain)
+            np.minimum(gain, hi, out=gain)
+            np.copyto(q, gain, where=move)
+        soft = np.logical_and(over, np.logical_not(driven, out=b), out=b)
+        if any_true(soft):
             scale = np.where(soft, self._effort / np.maximum(np.abs(tau), 1e-12), 1.0)
             cmd.kd *= scale
             cmd.tau *= scale
-        mask = move | soft
         return Verdict(Level.CLAMPED, "torque_limit", f"command reduced to keep the torque inside the effort limit "
-                       f"(target moved up to {shift:.3f} rad)", joint_names(self.cfg, mask),
-                       {"max_shift_rad": shift, "max_torque_nm": float(np.abs(tau[over]).max())})
+                       f"(target moved up to {shift:.3f} rad)", self._names(np.logical_or(move, soft, out=move)),
+                       {"max_shift_rad": shift, "max_torque_nm": max_torque})
 
 
 class JointLimitClamp:
-    """Targets inside the joint limits shrunk by the soft margin."""
+    """Targets inside the joint limits shrunk by the soft margin.
+
+    A walking policy can ask for an ankle target past its limit on one tick in ten, so the clamp itself is a
+    hot path: scratch is preallocated, and the joint names of each distinct set of clamped joints are
+    built once."""
 
     def __init__(self, cfg: RobotConfig) -> None:
         self.cfg = cfg
         self._lo, self._hi = cfg.q_soft_lower, cfg.q_soft_upper
+        self._below = np.empty(cfg.n)
+        self._over = np.empty(cfg.n)
+        self._mask = np.empty(cfg.n, dtype=bool)
+        self._names = MaskNames(cfg)
 
     def apply(self, state: RobotState, cmd: JointCommand) -> Verdict | None:
-        q = cmd.q
-        over = np.maximum(self._lo - q, q - self._hi)
-        worst = float(over.max())
+        q, over = cmd.q, self._over
+        np.subtract(self._lo, q, out=self._below)
+        np.subtract(q, self._hi, out=over)
+        np.maximum(self._below, over, out=over)
+        worst = max_of(over)
         if worst <= 0.0:
             return None
-        np.clip(q, self._lo, self._hi, out=q)
+        np.maximum(q, self._lo, out=q)
+        np.minimum(q, self._hi, out=q)
         return Verdict(Level.CLAMPED, "joint_limit", f"target outside the soft joint limits by up to {worst:.3f} rad",
-                       joint_names(self.cfg, over > 0.0), {"max_excess_rad": worst})
+                       self._names(np.greater(over, 0.0, out=self._mask)), {"max_excess_rad": worst})
 
 
 class QuickCommandCheck:
@@ -166,12 +221,14 @@ class QuickCommandCheck:
         # arithmetic below, where inf * 0 would warn)
         self._compared = False
         if cmd.packed is not None:
-            if not math.isfinite(float(cmd.packed.sum())) or cmd.packed[3:5].min() < 0.0:
+            if not all_finite(cmd.packed.ravel()) or min_of(cmd.packed[4]) < 0.0:
                 return False
-        elif not cmd.is_finite() or cmd.kp.min() < 0.0 or cmd.kd.min() < 0.0:
+        elif not cmd.is_finite() or min_of(cmd.kd) < 0.0:
+            return False
+        kp_min = min_of(cmd.kp)
+        if kp_min < 0.0:
             return False
         self._compared = True
-        kp_min = float(cmd.kp.min())
         x, tmp = self._x, self._tmp
         if self._rate.all_driven:
             np.subtract(cmd.q, self._rate.prev_q, out=x[0])
@@ -196,7 +253,12 @@ class QuickCommandCheck:
         np.subtract(cmd.q, self._mid, out=x[3])
         np.abs(x, out=x)
         np.less_equal(x, self._bound, out=self._ok)
-        return bool(self._ok.all())
+        return all_true(self._ok.ravel())
+
+    @property
+    def compared(self) -> bool:
+        """The last ``ok`` got as far as the limits: the command was finite with no negative gain."""
+        return self._compared
 
     def rules_needed(self) -> tuple[bool, bool, bool, bool]:
         """After ``ok`` said False: which of (rate, velocity, torque, joint limit) can change the command.

@@ -18,6 +18,7 @@ import numpy as np
 
 from gvhc.runtime.records import JointCommand, Mode, RobotState
 from gvhc.robot.config import RobotConfig
+from gvhc.runtime.small_arrays import min_of
 from gvhc.safety.command_rules import JointLimitClamp, QuickCommandCheck, TargetRateLimit, TorqueClamp, VelocityClamp
 from gvhc.safety.state_rules import FallDetector, QuickStateCheck, StateSanity, StreamCheck, Watchdog
 from gvhc.safety.verdict import CLEAR, Decision, Level, Verdict, decide
@@ -130,9 +131,11 @@ class SafetyLayer:
             verdicts: list[Verdict] = []
         else:
             bad = None
-            if not cmd.is_finite():
+            if self._quick_cmd.compared:  # it found the command finite with gains >= 0: only a limit failed
+                pass
+            elif not cmd.is_finite():
                 bad = Verdict(Level.DAMP, "nan_command", "controller produced NaN or inf")
-            elif cmd.kp.min() < 0.0 or cmd.kd.min() < 0.0:
+            elif min_of(cmd.kp) < 0.0 or min_of(cmd.kd) < 0.0:
                 bad = Verdict(Level.DAMP, "negative_gain", "controller produced a negative kp or kd")
             if bad is not None:
                 self.damp_into(state, cmd)

@@ -12,6 +12,7 @@ import numpy as np
 
 from gvhc.runtime.records import JointCommand, Mode, RobotState
 from gvhc.robot.pin_model import PinModel
+from gvhc.runtime.small_arrays import all_true, max_of
 from gvhc.safety.support import support_margin
 from gvhc.safety.verdict import Level, Verdict
 
@@ -23,6 +24,10 @@ class SelfCollisionRule:
     deeper than ``hard_m`` is damped at once and never sent; one deeper than ``clearance_m`` is flagged
     (level CLAMPED, nothing changed) and damped once it persists for ``persist`` consecutive new targets:
     a walking policy's single overshooting target frame must not make the robot fall.
+
+    A target that moved less from the last fully checked one than that check's margin allows (by
+    ``PinModel.reach_bounds``: no pair can have come closer than sum_j R_j |dq_j|) is clear without a new
+    check; a clamp or the rate limit nudging the target between policy steps costs ~3 us instead of ~60.
     """
 
     def __init__(self, model: PinModel, clearance_m: float, *, hard_m: float | None = None, persist: int = 1) -> None:
@@ -31,18 +36,35 @@ class SelfCollisionRule:
         self.hard_m = clearance_m if hard_m is None else min(hard_m, clearance_m)
         self.persist = persist
         self._streak = 0
-        self._last_q: np.ndarray | None = None
+        self._reach = model.reach_bounds()
+        self._last_q: np.ndarray | None = None  # the last target fully checked
+        self._margin = 0.0  # its closest pair's distance beyond the clearance [m] (0 when it was below)
+        self._same = np.empty(self._reach.shape, dtype=bool)
+        self._moved = np.empty(self._reach.shape)
         self._last: Verdict | None = None
+        self.checks = 0  # full checks (Pinocchio distances), for tests and benchmarks
 
     def check(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Verdict | None:
-        if cmd.kp.max() <= 0.0:
+        if max_of(cmd.kp) <= 0.0:
             self._streak = 0
             return None  # no stiffness: nothing is commanded to move anywhere
-        if self._last_q is not None and (cmd.q == self._last_q).all():  # array_equal costs 2 us more
-            return self._last
+        if self._last_q is not None:
+            if all_true(np.equal(cmd.q, self._last_q, out=self._same)):
+                return self._last
+            if self._margin > 0.0:
+                moved = self._moved
+                np.subtract(cmd.q, self._last_q, out=moved)
+                np.abs(moved, out=moved)
+                if float(moved @ self._reach) < self._margin:  # NaN compares False: a full check
+                    return None
         rep = self.model.self_collision(cmd.q, self.clearance_m)
-        self._last_q = cmd.q.copy()
+        self.checks += 1
+        if self._last_q is None:
+            self._last_q = cmd.q.copy()
+        else:
+            np.copyto(self._last_q, cmd.q)
         self._last = None
+        self._margin = max(rep.min_distance - self.clearance_m, 0.0) if rep.ok else 0.0
         if rep.ok:
             self._streak = 0
             return None

@@ -12,6 +12,7 @@ import numpy as np
 
 from gvhc.runtime.records import RobotState
 from gvhc.robot.config import RobotConfig
+from gvhc.runtime.small_arrays import all_true, any_true, max_of
 from gvhc.runtime.spatial import tilt_angle
 from gvhc.safety.verdict import Level, Verdict
 
@@ -23,6 +24,26 @@ def all_finite(*arrays: np.ndarray) -> bool:
 
 def joint_names(cfg: RobotConfig, mask: np.ndarray) -> tuple[str, ...]:
     return tuple(cfg.joint_names[i] for i in np.flatnonzero(mask))
+
+
+class MaskNames:
+    """Joint names of a boolean (n,) mask, each distinct mask's tuple built once: a clamp that fires on one
+    tick in ten names the same few joints every time (3 us to build, 0.3 us to look up)."""
+
+    LIMIT = 256  # distinct masks kept; past that the cache starts over (a pathological controller)
+
+    def __init__(self, cfg: RobotConfig) -> None:
+        self._cfg = cfg
+        self._cache: dict[bytes, tuple[str, ...]] = {}
+
+    def __call__(self, mask: np.ndarray) -> tuple[str, ...]:
+        key = mask.tobytes()
+        names = self._cache.get(key)
+        if names is None:
+            if len(self._cache) >= self.LIMIT:
+                self._cache.clear()
+            names = self._cache[key] = joint_names(self._cfg, mask)
+        return names
 
 
 class StateSanity:
@@ -137,7 +158,7 @@ class QuickStateCheck:
             np.copyto(x[n:], st.dq)
         np.abs(x, out=x)
         np.less_equal(x, self._half, out=self._ok)
-        if not self._ok.all():
+        if not all_true(self._ok):
             return False
         w, qx, qy, qz = st.quat_wxyz.tolist()
         gx, gy, gz = st.gyro.tolist()
@@ -156,11 +177,11 @@ class QuickStateCheck:
             return False
         if st.motor_fault is not None:
             f = st.motor_fault if self._all_active else st.motor_fault[self._active]
-            if f.any():
+            if any_true(f):
                 return False
         if st.motor_temp is not None:
             t = st.motor_temp if self._all_active else st.motor_temp[self._active]
-            if not t.max() <= self._tmax:  # NaN temperatures go to the full rule too
+            if not max_of(t) <= self._tmax:  # NaN temperatures go to the full rule too
                 return False
         return True
 

@@ -127,7 +127,7 @@ def test_nothing_imports_a_bare_folder_name():
     bad = []
     for path in sorted(ROOT.rglob("*.py")):
         rel = path.relative_to(ROOT)
-        if rel.parts[0] in (".venv", "out", ".git") or "__pycache__" in rel.parts:
+        if rel.parts[0] in (".venv", ".venv-mjlab", "out", ".git") or "__pycache__" in rel.parts:
             continue
         for line, mod in _imports(path):
             if mod.split(".")[0] in BARE:

@@ -131,10 +131,39 @@ def test_motion_terms_need_a_motion_config(tmp_path):
         policy_config_from_metadata("x.onnx", {METADATA_KEY: json.dumps(cfg)})
 
 
-def test_anchor_must_be_the_base_body(tmp_path, g1_cfg):
+def test_a_torso_anchor_is_seen_through_the_pelvis_imu_and_the_waist_joints(tmp_path, g1_cfg):
+    """mjlab's G1 tracking anchor is torso_link: the robot's is the IMU's orientation carried up the waist,
+    checked here against MuJoCo's own forward kinematics of the robot's MJCF."""
+    import mujoco
+
+    from gvhc.robot.assets import mjcf_path
+
     jp, jv, quat = _reference(5)
     policy = OnnxPolicy(motion_policy(tmp_path, jp, jv, quat, anchor_body="torso_link"))
-    with pytest.raises(ConfigError, match="the anchor must be the base body 'pelvis': the IMU measures it"):
+    ctl = PolicyController(g1_cfg, policy, tick_dt=0.002)
+    rng = np.random.default_rng(4)
+    state = _state(rng, _tilted(0.3, 0.1, -0.2))
+    for name, v in (("waist_yaw_joint", 0.6), ("waist_roll_joint", -0.3), ("waist_pitch_joint", 0.4)):
+        state.q[g1_cfg.index_of(name)] = v
+    model = mujoco.MjModel.from_xml_path(str(mjcf_path(g1_cfg.mjcf)))
+    data = mujoco.MjData(model)
+    data.qpos[3:7] = state.quat_wxyz
+    for i, name in enumerate(g1_cfg.joint_names):
+        data.qpos[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)]] = state.q[i]
+    mujoco.mj_kinematics(model, data)
+    torso_w = data.xquat[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "torso_link")].copy()
+    ctl.reset(state)
+    obs = _policy_step(ctl, state)
+    ref = yaw_rotate(quat[0, 0], quat_yaw(torso_w) - quat_yaw(quat[0, 0]))  # aligned to the torso's heading
+    np.testing.assert_allclose(ctl._anchor_quat[0], ref, atol=1e-6)  # the graph holds float32
+    expected = (_rot(torso_w).T @ _rot(ref))[:, :2].ravel()
+    np.testing.assert_allclose(obs[2 * N:2 * N + 6], expected, atol=1e-6)
+
+
+def test_an_anchor_that_is_not_above_the_base_is_refused_with_the_reason(tmp_path, g1_cfg):
+    jp, jv, quat = _reference(5)
+    policy = OnnxPolicy(motion_policy(tmp_path, jp, jv, quat, anchor_body="no_such_link"))
+    with pytest.raises(ConfigError, match="motion.anchor_body 'no_such_link': anchor chain: no body 'no_such_link'"):
         PolicyController(g1_cfg, policy, tick_dt=0.002)
 
 

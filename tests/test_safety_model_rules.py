@@ -108,3 +108,35 @@ def test_balance_rule_flags_a_com_outside_the_feet_only_while_standing(pm):
     v = rule.check(leaning, cmd, Mode.STAND)
     assert v is not None and v.code == "balance" and v.level == Level.DAMP and v.values["margin_m"] < 0
     assert rule.check(leaning, cmd, Mode.RUN) is None
+
+
+def test_reach_bounds_bound_every_pair_distance_change_on_random_moves(pm):
+    """The bound the rule skips checks by: no pair's distance changes by more than sum_j R_j |dq_j|."""
+    reach = pm.reach_bounds()
+    assert reach.shape == (CFG.n,) and np.all(reach > 0.0)
+    rng = np.random.default_rng(3)
+    lo, hi = CFG.q_soft_lower, CFG.q_soft_upper
+    worst = 0.0
+    for _ in range(200):
+        q0 = rng.uniform(lo, hi)
+        dq = rng.normal(0.0, rng.choice([0.01, 0.1, 0.5]), CFG.n)
+        d0 = pm.distance_jacobians(q0).distance
+        d1 = pm.distance_jacobians(q0 + dq).distance
+        bound = float(np.abs(dq) @ reach)
+        worst = max(worst, float(np.abs(d1 - d0).max()) / bound)
+    assert worst <= 1.0, f"a pair moved {worst:.2f} times the bound"
+
+
+def test_a_target_nudged_within_the_margin_is_clear_without_a_new_check_and_a_larger_move_is_checked(pm):
+    rule = SelfCollisionRule(pm, -0.02)
+    kp, kd = CFG.gain_arrays("stand")
+    q = CFG.q_default.copy()
+    cmd = JointCommand(q.copy(), np.zeros(CFG.n), np.zeros(CFG.n), kp, kd)
+    assert rule.check(_state(q), cmd, Mode.RUN) is None and rule.checks == 1
+    cmd.q[CFG.index_of("left_ankle_roll_joint")] += 0.002  # a clamp's nudge: 0.3 mm at most
+    assert rule.check(_state(q), cmd, Mode.RUN) is None and rule.checks == 1
+    cmd.q[:] = _arm_through_torso()  # far beyond the margin: checked, and flagged
+    v = rule.check(_state(q), cmd, Mode.RUN)
+    assert rule.checks == 2 and v is not None and v.code == "self_collision"
+    cmd.q[CFG.index_of("left_ankle_roll_joint")] += 0.002  # after a flagged target, every change is checked
+    assert rule.check(_state(q), cmd, Mode.RUN) is not None and rule.checks == 3

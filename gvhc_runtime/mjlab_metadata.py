@@ -1,0 +1,167 @@
+"""A PolicyConfig from the metadata mjlab (1.6.0) writes into the ONNX it exports: no YAML needed.
+
+mjlab's exporter (``mjlab/rl/exporter_utils.py``, ``get_base_metadata``) stores, as comma-separated text with
+three decimals: ``joint_names``, ``joint_stiffness``, ``joint_damping``, ``default_joint_pos``,
+``action_scale`` (per joint, or one number), ``command_names``, ``observation_names`` and per observation
+term ``observation_terms_scale`` (a per-dimension scale joined by ';'), ``observation_terms_clip``
+('lo;hi', '-inf;inf' for none), ``observation_terms_history_length`` (0: none) and
+``observation_terms_flatten_history_dim``; the tracking runner adds ``anchor_body_name`` and
+``body_names`` (the bodies of the motion outputs). Booleans and integers come out as numbers ('1.000').
+
+What the metadata does not say is taken from mjlab's G1 task configurations, named here: the policy
+runs every 4 physics steps of 5 ms (50 Hz), and the action is an offset from the default pose.
+
+Observation terms map onto the runtime's by meaning. Terms the G1 cannot measure (the base's linear
+velocity, the anchor's position, a height scan) are refused here with the reason: such a policy is the
+"with state estimation" variant, and mjlab's ``-No-State-Estimation`` tasks train the deployable one.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from gvhc.runtime.errors import ConfigError
+
+MJLAB_POLICY_DT = 0.02  # mjlab's G1 tasks: sim timestep 0.005 s, decimation 4 (not in the metadata)
+REQUIRED = ("joint_names", "joint_stiffness", "joint_damping", "default_joint_pos", "action_scale",
+            "observation_names")
+UNMEASURED = {
+    "base_lin_vel": "the base's linear velocity (the G1 has no velocity sensor; needs state estimation)",
+    "motion_anchor_pos_b": "the reference anchor's position relative to the robot's (needs the robot's "
+                           "world position: state estimation)",
+    "height_scan": "a terrain height scan (no such sensor on the G1)",
+}
+# mjlab's term names (and Isaac Lab's, where they differ) -> the runtime's
+SAME_MEANING = {
+    "base_ang_vel": "base_ang_vel",
+    "projected_gravity": "projected_gravity",
+    "joint_pos": "joint_pos_rel",
+    "joint_pos_rel": "joint_pos_rel",
+    "joint_vel": "joint_vel",
+    "joint_vel_rel": "joint_vel",
+    "actions": "last_action",
+    "last_action": "last_action",
+    "motion_anchor_ori_b": "motion_anchor_ori_b",
+    "velocity_commands": "velocity_command",
+}
+
+
+def is_mjlab_metadata(meta: dict[str, str]) -> bool:
+    """The metadata has the keys mjlab's exporter always writes."""
+    return all(k in meta for k in REQUIRED)
+
+
+def _floats(meta: dict[str, str], key: str, where: str) -> list[float]:
+    try:
+        return [float(x) for x in meta[key].split(",")]
+    except (KeyError, ValueError):
+        raise ConfigError(f"{where}: metadata {key!r} = {meta.get(key)!r}: expected comma-separated numbers") from None
+
+
+def _names(meta: dict[str, str], key: str) -> list[str]:
+    return [x.strip() for x in meta.get(key, "").split(",") if x.strip()]
+
+
+def _per_term(meta: dict[str, str], key: str, n: int, where: str, default: str) -> list[str]:
+    raw = meta.get(key)
+    items = [default] * n if raw is None else raw.split(",")
+    if len(items) != n:
+        raise ConfigError(f"{where}: metadata {key!r} has {len(items)} entries for {n} observation terms")
+    return items
+
+
+def _scale(item: str, where: str) -> float | list[float]:
+    try:
+        vals = [float(v) for v in item.split(";")]
+    except ValueError:
+        raise ConfigError(f"{where}: observation scale {item!r} is not a number") from None
+    return vals[0] if len(vals) == 1 else vals
+
+
+def _clip(item: str, where: str) -> float | None:
+    try:
+        lo, hi = (float(v) for v in item.split(";"))
+    except ValueError:
+        raise ConfigError(f"{where}: observation clip {item!r}: expected 'lo;hi'") from None
+    if math.isinf(lo) and math.isinf(hi) and lo < 0 < hi:
+        return None
+    if lo != -hi or not hi > 0:
+        raise ConfigError(f"{where}: observation clip [{lo}, {hi}] is not symmetric; the runtime clips to +-c")
+    return hi
+
+
+def _history(item: str, flatten: str, where: str) -> int:
+    h = int(round(float(item)))
+    if h > 0 and not float(flatten):
+        raise ConfigError(f"{where}: a history of {h} without flatten_history_dim has no flat layout")
+    return max(h, 1)
+
+
+def mjlab_policy_config(onnx_path: str | Path, meta: dict[str, str], *, n_frames: int | None = None) -> dict:
+    """The PolicyConfig data (a dict for ``PolicyConfig.model_validate``) of an mjlab ONNX.
+
+    n_frames: frames in the reference of a tracking policy (the caller reads them from the graph); None
+    for a velocity policy."""
+    where = f"{onnx_path}[mjlab metadata]"
+    joints = _names(meta, "joint_names")
+    n = len(joints)
+    kp = _floats(meta, "joint_stiffness", where)
+    kd = _floats(meta, "joint_damping", where)
+    default = _floats(meta, "default_joint_pos", where)
+    scale = _floats(meta, "action_scale", where)
+    for key, vals in (("joint_stiffness", kp), ("joint_damping", kd), ("default_joint_pos", default)):
+        if len(vals) != n:
+            raise ConfigError(f"{where}: {key} has {len(vals)} values for {n} joint_names")
+    if len(scale) not in (1, n):
+        raise ConfigError(f"{where}: action_scale has {len(scale)} values for {n} joint_names")
+    commands = _names(meta, "command_names")
+    tracking = "motion" in commands
+    terms = _names(meta, "observation_names")
+    k = len(terms)
+    scales = _per_term(meta, "observation_terms_scale", k, where, "1")
+    clips = _per_term(meta, "observation_terms_clip", k, where, "-inf;inf")
+    hists = _per_term(meta, "observation_terms_history_length", k, where, "0")
+    flats = _per_term(meta, "observation_terms_flatten_history_dim", k, where, "1")
+    refused = [f"{t}: {UNMEASURED[t]}" for t in terms if t in UNMEASURED]
+    if refused:
+        raise ConfigError(f"{where}: the policy observes what the G1 cannot measure: " + "; ".join(refused)
+                          + ". Deploy the policy of mjlab's -No-State-Estimation task instead.")
+    obs: list[dict] = []
+    for name, sc, cl, h, fl in zip(terms, scales, clips, hists, flats):
+        term_where = f"{where} term {name!r}"
+        s, c, hist = _scale(sc, term_where), _clip(cl, term_where), _history(h, fl, term_where)
+        extra = {k_: v for k_, v in (("clip", c), ("history", hist)) if v not in (None, 1)}
+        if name == "command" and tracking:
+            # mjlab's motion command is the reference's joint positions, then its joint velocities
+            if isinstance(s, list) and len(s) != 2 * n:
+                raise ConfigError(f"{term_where}: scale has {len(s)} values, the motion command has {2 * n}")
+            s_pos, s_vel = (s[:n], s[n:]) if isinstance(s, list) else (s, s)
+            obs += [{"name": "motion_joint_pos", "scale": s_pos, **extra},
+                    {"name": "motion_joint_vel", "scale": s_vel, **extra}]
+        elif name in ("command", "velocity_commands") and not tracking:
+            obs.append({"name": "velocity_command", "scale": s, **extra})
+        elif name in SAME_MEANING:
+            obs.append({"name": SAME_MEANING[name], "scale": s, **extra})
+        else:
+            raise ConfigError(f"{term_where}: an observation term the runtime does not know "
+                              f"(it knows {sorted(set(SAME_MEANING) | {'command'})})")
+    data: dict = {
+        "name": Path(onnx_path).stem,
+        "joint_names": joints,
+        "default_joint_pos": default,
+        "kp": kp,
+        "kd": kd,
+        "policy_dt": MJLAB_POLICY_DT,
+        "observations": obs,
+        "action": {"scale": scale[0] if len(scale) == 1 else scale},
+    }
+    if tracking:
+        bodies = _names(meta, "body_names")
+        anchor = meta.get("anchor_body_name", "").strip()
+        if anchor not in bodies:
+            raise ConfigError(f"{where}: anchor_body_name {anchor!r} is not among body_names {bodies}")
+        if n_frames is None:
+            raise ConfigError(f"{where}: a tracking policy's reference length was not read from the graph")
+        data["motion"] = {"anchor_body": anchor, "anchor_body_index": bodies.index(anchor), "n_frames": n_frames}
+    return data

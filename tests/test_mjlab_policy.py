@@ -1,0 +1,103 @@
+"""A policy trained and exported by mjlab 1.6.0 itself runs as it is: its metadata is its contract, and the
+runtime computes the observation vectors mjlab's own observation manager computed (fixtures made by
+`make mjlab-fixtures`; see tests/fixtures/mjlab/README.md)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gvhc.controllers.policy import PolicyController
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.mjlab_metadata import mjlab_policy_config
+from gvhc.runtime.observations import ObsContext
+from gvhc.runtime.onnx_policy import OnnxPolicy, read_metadata
+from gvhc.runtime.records import RobotState
+from tests.conftest import ROOT
+
+FIX = ROOT / "tests" / "fixtures" / "mjlab"
+POLICY = FIX / "policy.onnx"
+
+
+@pytest.fixture(scope="module")
+def rec() -> dict[str, np.ndarray]:
+    with np.load(FIX / "observations.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_the_metadata_alone_is_the_contract():
+    meta = read_metadata(POLICY)
+    assert "gvhc_policy_config" not in meta
+    p = OnnxPolicy(POLICY)
+    c = p.cfg
+    assert c.joint_names == meta["joint_names"].split(",")
+    np.testing.assert_allclose(c.kp, [float(x) for x in meta["joint_stiffness"].split(",")])
+    np.testing.assert_allclose(c.kd, [float(x) for x in meta["joint_damping"].split(",")])
+    np.testing.assert_allclose(c.default_joint_pos, [float(x) for x in meta["default_joint_pos"].split(",")])
+    np.testing.assert_allclose(c.action.scale, [float(x) for x in meta["action_scale"].split(",")])
+    assert [t.name for t in c.observations] == ["motion_joint_pos", "motion_joint_vel", "motion_anchor_ori_b",
+                                                "base_ang_vel", "joint_pos_rel", "joint_vel", "last_action"]
+    assert p.n_obs == 154 and c.policy_dt == 0.02
+    bodies = meta["body_names"].split(",")
+    assert c.motion is not None and c.motion.anchor_body == "torso_link"
+    assert c.motion.anchor_body_index == bodies.index("torso_link")
+    # the reference length read from the graph: the reference mjlab was given had 76 frames at 50 Hz
+    assert c.motion.n_frames == 76 == p.motion_table.n_frames
+
+
+def test_the_runtime_computes_the_observations_mjlab_computed(rec, g1_cfg):
+    policy = OnnxPolicy(POLICY)
+    ctl = PolicyController(g1_cfg, policy, tick_dt=0.002)
+    table = policy.motion_table
+    slots = [g1_cfg.index_of(str(n)) for n in rec["joint_names"]]
+    n = g1_cfg.n
+    last = np.zeros(len(slots))
+    for k in range(len(rec["obs"])):
+        state = RobotState(t=0.0, tick=k, q=np.zeros(n), dq=np.zeros(n), tau_est=np.zeros(n),
+                           quat_wxyz=rec["pelvis_quat_w"][k].astype(np.float64), gyro=rec["gyro"][k].astype(np.float64),
+                           acc=np.array([0.0, 0.0, 9.81]))
+        state.q[slots] = rec["joint_pos_biased"][k]
+        state.dq[slots] = rec["joint_vel"][k]
+        f = int(rec["time_step"][k])
+        # mjlab's play starts the robot on the reference's first frame, in the reference's own world: no yaw
+        # to align, so the reference anchor is the graph's as it is
+        ctx = ObsContext(command=np.zeros(3), last_action=last, motion_joint_pos=table.joint_pos[f],
+                         motion_joint_vel=table.joint_vel[f], motion_anchor_quat_wxyz=table.anchor_quat_wxyz[f],
+                         robot_anchor_quat_wxyz=ctl._robot_anchor(state))
+        obs = ctl.obs_builder.build(state, ctx).copy()
+        np.testing.assert_allclose(obs, rec["obs"][k], atol=1e-5, err_msg=f"policy step {k}")
+        action = policy.act(obs, f)
+        np.testing.assert_allclose(action, rec["action"][k], atol=1e-5, err_msg=f"policy step {k}")
+        last = action
+
+
+def test_gvhc_run_stands_to_the_first_frame_and_plays_the_reference_without_a_yaml(tmp_path):
+    summary = tmp_path / "s.json"
+    proc = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--policy", str(POLICY), "--lockstep",
+                           "--duration", "4", "--schedule", "stand@0,run@2", "--no-status",
+                           "--summary-json", str(summary), "--log", str(tmp_path / "run.mcap")],
+                          capture_output=True, text=True, cwd=ROOT, timeout=180)
+    s = json.loads(summary.read_text())
+    assert s["policy_rate_hz_in_run"] == pytest.approx(50.0, rel=0.02)
+    # two CPU iterations of training do not track: the robot may fall; then it ended safe, said why, and
+    # the exit status says so
+    if s["fell"] or s["safety_forced"]:
+        assert proc.returncode != 0 and s["final_mode"] in ("DAMP", "ESTOP") and s["exit_reason"]
+    else:
+        assert proc.returncode == 0, proc.stderr
+
+
+def test_a_policy_that_observes_what_the_g1_cannot_measure_is_refused_with_the_terms():
+    meta = read_metadata(POLICY)
+    meta["observation_names"] = "command,motion_anchor_pos_b,motion_anchor_ori_b,base_lin_vel,base_ang_vel," \
+                                "joint_pos,joint_vel,actions"
+    for key in ("observation_terms_scale", "observation_terms_clip", "observation_terms_history_length",
+                "observation_terms_flatten_history_dim"):
+        meta[key] = ",".join([meta[key].split(",")[0]] * 8)
+    with pytest.raises(ConfigError, match=r"cannot measure: motion_anchor_pos_b: .*; base_lin_vel: .*"
+                                          r"-No-State-Estimation"):
+        mjlab_policy_config(POLICY, meta, n_frames=76)
