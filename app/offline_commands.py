@@ -160,6 +160,42 @@ def cmd_import_torchscript(a: argparse.Namespace) -> int:
     return 0
 
 
+def _contract(path: Path, config: Path | None, robot: str):
+    from gvhc.deploy.wiring import load_policy, policy_files
+    from gvhc.robot.config import load_robot_config
+    from gvhc.runtime.onnx_policy import read_metadata
+    from gvhc.runtime.policy_contract import contract, origins_of
+
+    onnx, config = policy_files(path, config)
+    policy = load_policy(load_robot_config(robot), onnx, config)
+    meta = read_metadata(onnx)
+    return contract(policy.cfg, policy.n_obs, meta, origins_of(policy.cfg, config, meta))
+
+
+def cmd_policy_inspect(a: argparse.Namespace) -> int:
+    lines = _contract(a.policy, a.policy_config, a.robot)
+    width = max(len(x.key) for x in lines)
+    vwidth = min(max(len(x.value) for x in lines), 90)
+    print(f"{a.policy}")
+    for x in lines:
+        print(f"  {x.key:<{width}}  {x.value:<{vwidth}}  <- {x.origin}")
+    return 0
+
+
+def cmd_policy_diff(a: argparse.Namespace) -> int:
+    from gvhc.runtime.policy_contract import diff
+
+    rows = diff(_contract(a.a, a.config_a, a.robot), _contract(a.b, a.config_b, a.robot))
+    if not rows:
+        print("same contract")
+        return 0
+    width = max(len(k) for k, _, _ in rows)
+    print(f"{'':<{width}}  A: {a.a}\n{'':<{width}}  B: {a.b}")
+    for k, va, vb in rows:
+        print(f"  {k:<{width}}  A {va}\n  {'':<{width}}  B {vb}")
+    return 1
+
+
 def add_offline_parsers(sub) -> None:
     """The offline commands' parsers on the ``gvhc`` subparsers."""
     sy = sub.add_parser("synth", help="render the synthetic benchmark (a G1 walking in a known scene) with ground truth")
@@ -245,6 +281,20 @@ def add_offline_parsers(sub) -> None:
     it.add_argument("--config", type=Path, required=True, help="policy YAML to embed")
     it.add_argument("--out", type=Path, required=True)
     it.set_defaults(func=cmd_import_torchscript)
+
+    ins = pol.add_parser("inspect", help="a policy's contract term by term, and where each value came from")
+    ins.add_argument("policy", type=Path, help="the ONNX, or a unitree_rl_lab export directory")
+    ins.add_argument("--policy-config", type=Path, help="policy YAML or unitree_rl_lab deploy.yaml (default: the "
+                                                         "ONNX file's own metadata)")
+    ins.add_argument("--robot", default="g1_29dof", help="robot config whose motors the policy drives")
+    ins.set_defaults(func=cmd_policy_inspect)
+    dif = pol.add_parser("diff", help="the differences between two policies' contracts")
+    dif.add_argument("a", type=Path)
+    dif.add_argument("b", type=Path)
+    dif.add_argument("--config-a", type=Path, help="policy YAML of A")
+    dif.add_argument("--config-b", type=Path, help="policy YAML of B")
+    dif.add_argument("--robot", default="g1_29dof", help="robot config whose motors the policies drive")
+    dif.set_defaults(func=cmd_policy_diff)
 
     gv = sub.add_parser("generate-video", help="image + instruction -> video through Veo 3.1 (GEMINI_API_KEY)")
     gv.add_argument("--image", type=Path, required=True, help="first frame: a PNG, JPEG or WebP of the G1")

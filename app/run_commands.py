@@ -181,7 +181,8 @@ def add_run_parsers(sub) -> None:
     r.add_argument("--bridge", default="mujoco", choices=["mujoco", "dds", "zenoh"],
                    help="mujoco (in-process simulation), dds (the G1's own protocol), zenoh (same bytes)")
     r.add_argument("--policy", type=Path, help="ONNX policy")
-    r.add_argument("--policy-config", type=Path, help="policy YAML (default: the ONNX file's own metadata)")
+    r.add_argument("--policy-config", type=Path, help="policy YAML or unitree_rl_lab deploy.yaml (default: the ONNX "
+                                                       "file's own metadata: the project's or mjlab's)")
     r.add_argument("--command", action="append", help="velocity command, e.g. vx=0.5 (repeatable: vy=, wz=)")
     r.add_argument("--duration", type=float, default=10.0, help="seconds of run time")
     r.add_argument("--lockstep", action="store_true", help="simulation time, as fast as possible")

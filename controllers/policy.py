@@ -86,7 +86,14 @@ class PolicyController:
             )
         self.decimation = decimation_for(cfg.policy_dt, tick_dt)
         self._scale = np.broadcast_to(np.asarray(cfg.action.scale, dtype=np.float64), (cfg.n_action,)).copy()
-        self._clip = cfg.action.clip
+        self._offset = np.array(cfg.action.offset if cfg.action.offset is not None else cfg.default_joint_pos,
+                                dtype=np.float64)
+        clip = cfg.action.clip
+        self._clip: tuple[np.ndarray, np.ndarray] | None = None  # per-joint (lo, hi) of the raw action
+        if clip is not None:
+            lo, hi = (np.full(cfg.n_action, -clip), np.full(cfg.n_action, clip)) if isinstance(clip, (int, float)) \
+                else np.array(clip, dtype=np.float64).T
+            self._clip = (lo, hi)
         q, kp, kd = policy_pose(robot, cfg)
         self._cmd = JointCommand.from_packed(np.stack([q, np.zeros(robot.n), np.zeros(robot.n), kp, kd]))
         # motors the policy does not drive move from where they are to their hold pose over engage_s, so
@@ -172,8 +179,8 @@ class PolicyController:
             action = self.policy.act(obs, time_step) if self.motion is not None else self.policy.act(obs)
             self.last_obs, self.last_action, self.last_recurrent = obs, action, recurrent
             self._ctx.last_action = action
-            a = np.clip(action, -self._clip, self._clip) if self._clip is not None else action
-            target = self._default + self._scale * a
+            a = np.clip(action, *self._clip) if self._clip is not None else action
+            target = self._offset + self._scale * a
             if self._smoother:
                 self._smoother.set_target(target)
             else:

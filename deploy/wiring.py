@@ -151,19 +151,35 @@ def resolved(opts: RunOptions) -> RunOptions:
     pd_model = opts.pd_model
     if pd_model is None:
         pd_model = "explicit"
-        if opts.policy is not None and opts.bridge == "mujoco" and Path(opts.policy).is_file():
+        onnx = policy_files(opts.policy, None)[0] if opts.policy is not None else None
+        if onnx is not None and opts.bridge == "mujoco" and onnx.is_file():
             from gvhc.runtime.onnx_policy import read_metadata
 
-            trained = read_metadata(opts.policy).get("pd_model")
-            if trained in ("explicit", "implicit"):
-                pd_model = trained
+            from gvhc.runtime.policy_contract import pd_model_of
+
+            pd_model = pd_model_of(read_metadata(onnx))
     schedule = opts.schedule if opts.schedule is not None else ("stand@0,run@2" if opts.policy else "stand@0")
     status = opts.status if opts.status is not None else sys.stderr.isatty()
     return dataclasses.replace(opts, pd_model=pd_model, schedule=schedule, status=status)
 
 
+def policy_files(path: Path, config: Path | None) -> tuple[Path, Path | None]:
+    """(ONNX, config or None) of ``--policy X [--policy-config C]``. X may be a directory as unitree_rl_lab
+    exports one: its policy.onnx (or exported/policy.onnx) and deploy.yaml (or params/deploy.yaml)."""
+    path = Path(path)
+    if not path.is_dir():
+        return path, config
+    onnx = next((p for p in (path / "policy.onnx", path / "exported" / "policy.onnx") if p.is_file()), None)
+    if onnx is None:
+        raise ConfigError(f"{path}: a policy directory needs policy.onnx or exported/policy.onnx")
+    if config is None:
+        config = next((p for p in (path / "deploy.yaml", path / "params" / "deploy.yaml") if p.is_file()), None)
+    return onnx, config
+
+
 def load_policy(robot: RobotConfig, path: Path, config: Path | None) -> OnnxPolicy:
-    cfg = load_policy_config(config) if config is not None else None
+    path, config = policy_files(path, config)
+    cfg = load_policy_config(config, robot.joint_names) if config is not None else None
     policy = OnnxPolicy(path, cfg)
     for name in policy.cfg.joint_names + (policy.cfg.hold.joint_names if policy.cfg.hold else []):
         robot.index_of(name, where=f"policy config {policy.cfg.source}")

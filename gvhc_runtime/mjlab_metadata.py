@@ -22,31 +22,26 @@ import math
 from pathlib import Path
 
 from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.foreign_terms import SAME_MEANING, refuse_unmeasured
 
 MJLAB_POLICY_DT = 0.02  # mjlab's G1 tasks: sim timestep 0.005 s, decimation 4 (not in the metadata)
+# mjlab simulates its position actuators in MuJoCo's implicitfast integrator: the project's "implicit" PD
+MJLAB_PD_MODEL = "implicit"
+# where each contract value of an mjlab ONNX comes from (for `gvhc policy inspect`)
+MJLAB_ORIGINS = {
+    "name": "the file's name (mjlab writes 'run_path')",
+    "joint_names": "mjlab metadata 'joint_names'",
+    "default_joint_pos": "mjlab metadata 'default_joint_pos'",
+    "kp": "mjlab metadata 'joint_stiffness'",
+    "kd": "mjlab metadata 'joint_damping'",
+    "policy_dt": "mjlab's G1 tasks (0.005 s x decimation 4; not in the metadata)",
+    "observations": "mjlab metadata 'observation_names', 'observation_terms_*'",
+    "action": "mjlab metadata 'action_scale' (offset: the default pose)",
+    "motion": "mjlab metadata 'anchor_body_name', 'body_names'; n_frames read from the graph",
+    "pd_model": "mjlab's implicitfast integrator (not in the metadata)",
+}
 REQUIRED = ("joint_names", "joint_stiffness", "joint_damping", "default_joint_pos", "action_scale",
             "observation_names")
-UNMEASURED = {
-    "base_lin_vel": "the base's linear velocity (the G1 has no velocity sensor; needs state estimation)",
-    "motion_anchor_pos_b": "the reference anchor's position relative to the robot's (needs the robot's "
-                           "world position: state estimation)",
-    "height_scan": "a terrain height scan (no such sensor on the G1)",
-}
-# mjlab's term names (and Isaac Lab's, where they differ) -> the runtime's
-SAME_MEANING = {
-    "base_ang_vel": "base_ang_vel",
-    "projected_gravity": "projected_gravity",
-    "joint_pos": "joint_pos_rel",
-    "joint_pos_rel": "joint_pos_rel",
-    "joint_vel": "joint_vel",
-    "joint_vel_rel": "joint_vel",
-    "actions": "last_action",
-    "last_action": "last_action",
-    "motion_anchor_ori_b": "motion_anchor_ori_b",
-    "velocity_commands": "velocity_command",
-}
-
-
 def is_mjlab_metadata(meta: dict[str, str]) -> bool:
     """The metadata has the keys mjlab's exporter always writes."""
     return all(k in meta for k in REQUIRED)
@@ -79,16 +74,14 @@ def _scale(item: str, where: str) -> float | list[float]:
     return vals[0] if len(vals) == 1 else vals
 
 
-def _clip(item: str, where: str) -> float | None:
+def _clip(item: str, where: str) -> tuple[float, float] | None:
     try:
         lo, hi = (float(v) for v in item.split(";"))
     except ValueError:
         raise ConfigError(f"{where}: observation clip {item!r}: expected 'lo;hi'") from None
     if math.isinf(lo) and math.isinf(hi) and lo < 0 < hi:
         return None
-    if lo != -hi or not hi > 0:
-        raise ConfigError(f"{where}: observation clip [{lo}, {hi}] is not symmetric; the runtime clips to +-c")
-    return hi
+    return lo, hi
 
 
 def _history(item: str, flatten: str, where: str) -> int:
@@ -123,10 +116,7 @@ def mjlab_policy_config(onnx_path: str | Path, meta: dict[str, str], *, n_frames
     clips = _per_term(meta, "observation_terms_clip", k, where, "-inf;inf")
     hists = _per_term(meta, "observation_terms_history_length", k, where, "0")
     flats = _per_term(meta, "observation_terms_flatten_history_dim", k, where, "1")
-    refused = [f"{t}: {UNMEASURED[t]}" for t in terms if t in UNMEASURED]
-    if refused:
-        raise ConfigError(f"{where}: the policy observes what the G1 cannot measure: " + "; ".join(refused)
-                          + ". Deploy the policy of mjlab's -No-State-Estimation task instead.")
+    refuse_unmeasured(terms, where, "Deploy the policy of mjlab's -No-State-Estimation task instead.")
     obs: list[dict] = []
     for name, sc, cl, h, fl in zip(terms, scales, clips, hists, flats):
         term_where = f"{where} term {name!r}"

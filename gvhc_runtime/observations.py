@@ -84,8 +84,8 @@ def assemble(cfg: PolicyConfig, terms: dict[str, np.ndarray], n_joints: int) -> 
         v = terms[t.name]
         if v.shape[-1] != dims[t.name]:
             raise ConfigError(f"observation {t.name}: {v.shape[-1]} values, the term has {dims[t.name]}")
-        if t.clip is not None:
-            v = np.clip(v, -t.clip, t.clip)
+        if t.bounds is not None:
+            v = np.clip(v, *t.bounds)
         parts.append(v * np.asarray(t.scale))
     return np.concatenate(parts, axis=-1)
 
@@ -117,8 +117,8 @@ class ObservationBuilder:
                                   f"the term has {dim}")
             scale = np.broadcast_to(np.asarray(t.scale, dtype=np.float64), (dim,)).copy()
             self._scale[at : at + dim] = scale
-            if t.clip is not None:
-                self._lo[at : at + dim], self._hi[at : at + dim] = -t.clip, t.clip
+            if t.bounds is not None:
+                self._lo[at : at + dim], self._hi[at : at + dim] = t.bounds
             self._terms.append(_Term(t, dim, scale, self._raw[at : at + dim], np.zeros((t.history, dim))))
             at += dim
         self._no_history = all(t.cfg.history == 1 for t in self._terms)  # then raw is laid out as the output

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.config_files import format_validation_error, load_yaml
+from gvhc.runtime.unitree_rl_lab_deploy import deploy_policy_config, is_deploy_yaml
 
 METADATA_KEY = "gvhc_policy_config"
 
@@ -42,12 +43,21 @@ class ObsTerm(_Strict):
 
     name: ObsTermName
     scale: float | list[float] = 1.0
-    clip: Annotated[float, Field(gt=0)] | None = None
+    clip: Annotated[float, Field(gt=0)] | tuple[float, float] | None = None  # +-c, or [lo, hi]
     history: Annotated[int, Field(ge=1)] = 1
     period: Annotated[float, Field(gt=0)] | None = None  # gait_phase only [s]
 
+    @property
+    def bounds(self) -> tuple[float, float] | None:
+        """(lo, hi) the term is clipped to, or None."""
+        if self.clip is None:
+            return None
+        return (-self.clip, self.clip) if isinstance(self.clip, (int, float)) else (self.clip[0], self.clip[1])
+
     @model_validator(mode="after")
     def _period(self) -> ObsTerm:
+        if isinstance(self.clip, tuple) and not self.clip[0] < self.clip[1]:
+            raise ValueError(f"{self.name}: clip [lo, hi] = {list(self.clip)} needs lo < hi")
         if self.name == "gait_phase" and self.period is None:
             raise ValueError("gait_phase needs a period [s]")
         if self.name != "gait_phase" and self.period is not None:
@@ -56,10 +66,13 @@ class ObsTerm(_Strict):
 
 
 class ActionConfig(_Strict):
-    """target q = default + scale * clip(action)."""
+    """target q = offset + scale * clip(action); offset defaults to the policy's default pose.
+
+    clip: +-c for every joint, or one [lo, hi] per joint (Isaac Lab's per-joint clip)."""
 
     scale: float | list[float] = 1.0
-    clip: Annotated[float, Field(gt=0)] | None = None
+    clip: Annotated[float, Field(gt=0)] | list[tuple[float, float]] | None = None
+    offset: list[float] | None = None
 
 
 class RecurrentTensor(_Strict):
@@ -155,6 +168,14 @@ class PolicyConfig(_Strict):
                 raise ValueError(f"{key}: expected {n} values (one per joint in joint_names), got {len(getattr(self, key))}")
         if isinstance(self.action.scale, list) and len(self.action.scale) != n:
             raise ValueError(f"action.scale: expected 1 or {n} values, got {len(self.action.scale)}")
+        if self.action.offset is not None and len(self.action.offset) != n:
+            raise ValueError(f"action.offset: expected {n} values (one per joint), got {len(self.action.offset)}")
+        if isinstance(self.action.clip, list):
+            if len(self.action.clip) != n:
+                raise ValueError(f"action.clip: expected one [lo, hi] per joint ({n}), got {len(self.action.clip)}")
+            bad = [self.joint_names[i] for i, (lo, hi) in enumerate(self.action.clip) if not lo < hi]
+            if bad:
+                raise ValueError(f"action.clip: lo >= hi for {bad}")
         if len(set(self.joint_names)) != n:
             raise ValueError("joint_names: duplicate names")
         if self.hold and set(self.hold.joint_names) & set(self.joint_names):
@@ -188,9 +209,16 @@ def policy_config_from_data(data: dict, where: str) -> PolicyConfig:
     return cfg.model_copy(update={"source": where})
 
 
-def load_policy_config(path: str | Path) -> PolicyConfig:
+def load_policy_config(path: str | Path, sdk_joint_names: list[str] | None = None) -> PolicyConfig:
+    """The project's policy YAML, or unitree_rl_lab's deploy.yaml (which names joints by the robot's motor
+    slots: sdk_joint_names, the robot config's motor order, is then needed)."""
     p = Path(path)
-    return policy_config_from_data(load_yaml(p), str(p))
+    data = load_yaml(p)
+    if is_deploy_yaml(data):
+        if sdk_joint_names is None:
+            raise ConfigError(f"{p}: a unitree_rl_lab deploy.yaml names joints by motor slot; the robot is needed")
+        return policy_config_from_data(deploy_policy_config(p, data, sdk_joint_names), f"{p} (unitree_rl_lab deploy.yaml)")
+    return policy_config_from_data(data, str(p))
 
 
 def policy_config_from_metadata(onnx_path: str | Path, metadata: dict[str, str]) -> PolicyConfig:

@@ -101,3 +101,35 @@ def test_a_policy_that_observes_what_the_g1_cannot_measure_is_refused_with_the_t
     with pytest.raises(ConfigError, match=r"cannot measure: motion_anchor_pos_b: .*; base_lin_vel: .*"
                                           r"-No-State-Estimation"):
         mjlab_policy_config(POLICY, meta, n_frames=76)
+
+
+def _gvhc(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gvhc.app.cli", *args], capture_output=True, text=True, cwd=ROOT,
+                          timeout=120)
+
+
+def test_policy_inspect_names_where_each_value_came_from():
+    out = _gvhc("policy", "inspect", str(POLICY))
+    assert out.returncode == 0, out.stderr
+    text = out.stdout
+    for key in ("joint_stiffness", "joint_damping", "default_joint_pos", "action_scale", "observation_names",
+                "anchor_body_name"):
+        assert f"'{key}'" in text, key
+    assert "pd_model" in text and "implicit" in text and "mjlab's implicitfast integrator" in text
+    assert "obs[2] motion_anchor_ori_b" in text and "[58:64] dim 6" in text and "obs width" in text
+    assert "76 frames (1.52 s); anchor torso_link" in text
+    yaml = ROOT / "configs" / "policies" / "unitree_rl_gym_g1.yaml"
+    out = _gvhc("policy", "inspect", str(ROOT / "policies" / "unitree_rl_gym_g1.onnx"), "--policy-config", str(yaml))
+    assert out.returncode == 0, out.stderr
+    rows = {line.split("<-")[0].split()[0]: line.split("<-")[1].strip() for line in out.stdout.splitlines()[1:]}
+    assert rows["joints"].startswith(f"{yaml}: joint_names")
+    assert rows["pd_model"].startswith("default")
+
+
+def test_policy_diff_lists_what_differs_and_says_so_in_its_exit_status():
+    same = _gvhc("policy", "diff", str(POLICY), str(POLICY))
+    assert (same.returncode, same.stdout.strip()) == (0, "same contract")
+    other = _gvhc("policy", "diff", str(POLICY), str(ROOT / "policies" / "unitree_rl_gym_g1.onnx"))
+    assert other.returncode == 1
+    assert "pd_model" in other.stdout and "A implicit" in other.stdout and "B explicit" in other.stdout
+    assert "obs width" in other.stdout and "A 154" in other.stdout
