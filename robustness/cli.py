@@ -14,8 +14,9 @@ MIN_DURATION_S = 4.0  # 2 s of STAND, then at least 2 s of policy
 def add_check_parser(sub) -> None:
     c = sub.add_parser("check", help="pre-deployment robustness check: what topples a policy, and where the "
                                      "margins end (HTML + JSON report)")
-    c.add_argument("policy", type=Path, help="ONNX policy")
-    c.add_argument("--policy-config", type=Path, help="policy YAML (default: the ONNX file's own metadata)")
+    c.add_argument("policy", type=Path, help="ONNX policy, or a unitree_rl_lab export directory")
+    c.add_argument("--policy-config", type=Path, help="policy YAML or unitree_rl_lab deploy.yaml (default: the ONNX "
+                                                       "file's own metadata)")
     c.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
     c.add_argument("--scene", type=Path, help="MuJoCo scene XML with a mesh terrain (as gvhc reconstruct writes)")
     c.add_argument("--out", type=Path, required=True, help="report directory (check.html, check.json)")
@@ -62,15 +63,18 @@ def cmd_check(a: argparse.Namespace) -> int:
     _validate(a)
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     with_scene = a.scene is not None
-    factors = select_factors([s.strip() for s in a.factors.split(",") if s.strip()] if a.factors else None, with_scene)
+    pd_model = _trained_pd_model(a.policy)
+    factors = select_factors([s.strip() for s in a.factors.split(",") if s.strip()] if a.factors else None, with_scene,
+                             pd_model)
     hf = None
     if with_scene:
         say(f"sampling the terrain of {a.scene}")
         hf = sample_scene(a.scene)
     spec = load_spec(a.robot, a.policy, a.policy_config, hf)
     _preflight(spec)
+    say(f"motor PD model: {pd_model} (the policy's own; the other one is swept)")
     plan = CheckPlan(factors, duration_s=a.duration, seed=a.seed, points=a.points, bisect_rounds=a.bisect,
-                     random_n=a.scenarios, with_scene=with_scene)
+                     random_n=a.scenarios, with_scene=with_scene, pd_model=pd_model)
     ex = make_executor(spec, ray_address=a.ray, workers=a.workers)
     try:
         res = run_check(plan, ex, say)
@@ -90,6 +94,16 @@ def cmd_check(a: argparse.Namespace) -> int:
         print(f"  {i + 1}. {r['words']}{gap}")
     print(f"report: {hpath}  {jpath}")
     return 0 if passed else 1
+
+
+def _trained_pd_model(policy: Path) -> str:
+    """The simulator PD the policy was trained with, as gvhc run takes it (its metadata; explicit else)."""
+    from gvhc.deploy.wiring import policy_files
+    from gvhc.runtime.onnx_policy import read_metadata
+    from gvhc.runtime.policy_contract import pd_model_of
+
+    onnx = policy_files(policy, None)[0]
+    return pd_model_of(read_metadata(onnx)) if onnx.is_file() else "explicit"
 
 
 def _preflight(spec) -> None:

@@ -19,20 +19,28 @@ BACK: Velocity = (-0.3, 0.0, 0.0)
 STILL: Velocity = (0.0, 0.0, 0.0)
 
 
-def sequence(name: str, run_s: float) -> list[tuple[float, Velocity]]:
-    """Segments for ``run_s`` seconds of policy time."""
+def in_range(v: Velocity, lo, hi) -> Velocity:
+    """v clamped into the policy's command range [lo, hi] (3,) each: a scenario asks what the policy was
+    trained for (a policy limited to wz 0.2 rad/s turns at 0.2, not at 1.0; one that never walks backwards
+    stands instead)."""
+    return tuple(float(min(max(x, a), b)) for x, a, b in zip(v, lo, hi))  # type: ignore[return-value]
+
+
+def sequence(name: str, run_s: float, lo=(-np.inf,) * 3, hi=(np.inf,) * 3) -> list[tuple[float, Velocity]]:
+    """Segments for ``run_s`` seconds of policy time, each command inside the range [lo, hi]."""
+    walk, turn, back, still = (in_range(v, lo, hi) for v in (WALK, TURN, BACK, STILL))
     if name == "stand":
-        return [(0.0, STILL)]
+        return [(0.0, still)]
     if name == "walk":
-        return [(0.0, WALK)]
+        return [(0.0, walk)]
     if name == "turn":
-        return [(0.0, TURN)]
+        return [(0.0, turn)]
     if name == "reverse":
-        return [(0.0, BACK)]
+        return [(0.0, back)]
     if name == "stop":
-        return [(0.0, WALK), (0.5 * run_s, STILL)]
+        return [(0.0, walk), (0.5 * run_s, still)]
     if name == "tour":
-        fr = ((0.0, TURN), (0.25, WALK), (0.55, STILL), (0.7, BACK))
+        fr = ((0.0, turn), (0.25, walk), (0.55, still), (0.7, back))
         return [(round(f * run_s, 3), v) for f, v in fr]
     raise ConfigError(f"command sequence {name!r}: expected stand, walk, turn, stop, reverse or tour")
 

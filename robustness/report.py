@@ -58,7 +58,7 @@ def _plt():
 def plot_sweeps(doc: dict) -> str | None:
     """One panel per numeric factor: each tested value, survived (green) or fell (red, at its fall time)."""
     with_scene = doc["plan"]["with_scene"]
-    fm = factor_map(with_scene)
+    fm = factor_map(with_scene, doc["plan"].get("pd_model", "explicit"))
     by_factor: dict[str, list[dict]] = {}
     for r in doc["sweeps"]:
         if r["factor"] and not fm[r["factor"]].categorical:
@@ -160,7 +160,7 @@ def plot_random(doc: dict) -> str | None:
     axes[0].set_xlabel("time up [s] (the right edge: survived or damped)")
     axes[0].set_ylabel("combinations")
     counts = doc["random_summary"]["failed_beyond_single_factor_limit"]
-    fm = factor_map(doc["plan"]["with_scene"])
+    fm = factor_map(doc["plan"]["with_scene"], doc["plan"].get("pd_model", "explicit"))
     labels = [fm[k].label for k in counts] + ["gaps combined"]
     vals = list(counts.values()) + [doc["random_summary"]["failed_from_combinations"]]
     axes[1].barh(labels, vals, color="tab:red")

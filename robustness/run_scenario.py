@@ -298,9 +298,10 @@ class _ScenarioSeams:
     def script_for(self, parts):
         from gvhc.robustness.commands import CommandScript, sequence
 
+        velocity = parts.policy_controller.velocity
         self.script = CommandScript(sequence(str(self.sc.values.get("commands", "tour")),
-                                             self.sc.duration_s - self.spec.run_at_s),
-                                    parts.policy_controller.velocity, self.spec.run_at_s)
+                                             self.sc.duration_s - self.spec.run_at_s, velocity.lo, velocity.hi),
+                                    velocity, self.spec.run_at_s)
         return self.script
 
     def recorder(self, parts):
@@ -313,6 +314,9 @@ class _ScenarioSeams:
 def load_spec(robot: str, policy: Path, policy_config: Path | None, hf: Heightfield | None, **kw) -> CheckSpec:
     from gvhc.runtime.errors import PolicyError
 
+    from gvhc.deploy.wiring import policy_files
+
+    policy, policy_config = policy_files(policy, policy_config)
     if not policy.is_file():
         raise PolicyError(f"{policy}: policy file not found")
     yaml_text = None

@@ -9,7 +9,7 @@ reproduces the run, and the one-factor sweeps (which share the nominal seed) dif
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -131,23 +131,26 @@ FACTORS: tuple[Factor, ...] = (
        "two horizontal pushes of 0.1 s on the pelvis, seeded times and directions, this force"),
     Factor("commands", "command sequence", nominal="tour",
            choices=("tour", "stand", "walk", "turn", "stop", "reverse"), random_choice=True,
-           doc="tour: stand still, walk 0.5 m/s, turn in place 1 rad/s, stop, walk back 0.3 m/s"),
+           doc="tour: turn in place 1 rad/s, walk 0.5 m/s, stop, walk back 0.3 m/s (each clamped into the "
+               "policy's command range)"),
     Factor("terrain", "terrain", nominal="flat", choices=("flat", "scene"), random_choice=True,
            doc="flat floor, or the reconstructed scene mesh (--scene) as a heightfield"),
 )
 
 
-def factor_map(with_scene: bool) -> dict[str, Factor]:
-    return {f.name: f for f in FACTORS if with_scene or f.name != "terrain"}
+def factor_map(with_scene: bool, pd_model: str = "explicit") -> dict[str, Factor]:
+    """The factors; pd_model: the one the policy was trained with (its nominal: the other is the sweep)."""
+    return {f.name: (replace(f, nominal=pd_model) if f.name == "pd_model" else f)
+            for f in FACTORS if with_scene or f.name != "terrain"}
 
 
-def nominal_values(with_scene: bool) -> dict[str, Value]:
-    return {f.name: f.nominal for f in factor_map(with_scene).values()}
+def nominal_values(with_scene: bool, pd_model: str = "explicit") -> dict[str, Value]:
+    return {f.name: f.nominal for f in factor_map(with_scene, pd_model).values()}
 
 
-def select_factors(names: list[str] | None, with_scene: bool) -> list[Factor]:
+def select_factors(names: list[str] | None, with_scene: bool, pd_model: str = "explicit") -> list[Factor]:
     """The factors to sweep, in the order of FACTORS; names None means all."""
-    fm = factor_map(with_scene)
+    fm = factor_map(with_scene, pd_model)
     if not names:
         return list(fm.values())
     unknown = [n for n in names if n not in fm]
@@ -188,13 +191,14 @@ def with_value(base: Scenario, factor: Factor, value: Value, side: str | None) -
     return Scenario(sid, "sweep", base.seed, base.duration_s, vals, factor.name, side)
 
 
-def random_scenarios(n: int, seed: int, duration_s: float, with_scene: bool) -> list[Scenario]:
+def random_scenarios(n: int, seed: int, duration_s: float, with_scene: bool, pd_model: str = "explicit"
+                     ) -> list[Scenario]:
     """n combinations, each factor drawn from its ``random`` range (categoricals as their flags say)."""
     out = []
     for i in range(n):
         rng = np.random.default_rng(np.random.SeedSequence([seed, 7, i]))
         vals: dict[str, Value] = {}
-        for f in factor_map(with_scene).values():
+        for f in factor_map(with_scene, pd_model).values():
             if f.categorical:
                 vals[f.name] = str(rng.choice(f.choices)) if f.random_choice else f.nominal
             elif f.random is None:

@@ -26,6 +26,7 @@ class CheckPlan:
     bisect_rounds: int = 3
     random_n: int = 100
     with_scene: bool = False
+    pd_model: str = "explicit"  # the policy's own (from its metadata): the nominal; the other one is swept
 
 
 @dataclass(slots=True)
@@ -78,6 +79,8 @@ class CheckResult:
     plan: dict
 
     def margins_in_words(self) -> str:
+        if not self.nominal.survived:  # every sweep starts from nominal: no margin means anything then
+            return "none: the policy fell in the nominal scenario itself, so no factor's margin was measured"
         parts = [b.words for b in self.breaking if b.fails_at is not None]
         parts += [c.words for c in self.choices if not c.survived]
         return "; ".join(parts) if parts else "no single factor toppled the policy within the ranges tested"
@@ -149,7 +152,7 @@ class _Side:
 def run_check(plan: CheckPlan, ex: Executor, progress: Callable[[str], None] | None = None) -> CheckResult:
     say = progress or (lambda m: None)
     wall0 = time.perf_counter()
-    base = Scenario("nominal", "nominal", plan.seed, plan.duration_s, nominal_values(plan.with_scene))
+    base = Scenario("nominal", "nominal", plan.seed, plan.duration_s, nominal_values(plan.with_scene, plan.pd_model))
 
     def run(batch: list[Scenario], what: str) -> list[ScenarioResult]:
         if not batch:
@@ -180,7 +183,7 @@ def run_check(plan: CheckPlan, ex: Executor, progress: Callable[[str], None] | N
             for v in s.grid:
                 slots.append((s, v, len(batch)))
                 batch.append(with_value(base, f, v, side))
-    randoms = random_scenarios(plan.random_n, plan.seed, plan.duration_s, plan.with_scene)
+    randoms = random_scenarios(plan.random_n, plan.seed, plan.duration_s, plan.with_scene, plan.pd_model)
     res = run(batch + randoms, "one-factor sweeps and random combinations")
     sweep_results = res[:len(batch)]
     random_results = res[len(batch):]
@@ -210,7 +213,8 @@ def run_check(plan: CheckPlan, ex: Executor, progress: Callable[[str], None] | N
                        explain_random(random_results, breaking, plan), time.perf_counter() - wall0, ex.name,
                        ex.workers, {"duration_s": plan.duration_s, "seed": plan.seed, "points": plan.points,
                                     "bisect_rounds": plan.bisect_rounds, "random_n": plan.random_n,
-                                    "factors": [f.name for f in plan.factors], "with_scene": plan.with_scene})
+                                    "factors": [f.name for f in plan.factors], "with_scene": plan.with_scene,
+                                    "pd_model": plan.pd_model})
 
 
 def rank(breaking: list[BreakingPoint], choices: list[ChoiceOutcome]) -> list[dict]:
@@ -229,7 +233,7 @@ def rank(breaking: list[BreakingPoint], choices: list[ChoiceOutcome]) -> list[di
 def explain_random(results: list[ScenarioResult], breaking: list[BreakingPoint], plan: CheckPlan) -> dict:
     """For each failed combination: which factors were beyond their own one-factor breaking point. A failure
     with none such comes from factors combining (or from one that was not swept)."""
-    fm = factor_map(plan.with_scene)
+    fm = factor_map(plan.with_scene, plan.pd_model)
     limits = [(b, fm[b.factor]) for b in breaking if b.fails_at is not None]
     failed = [r for r in results if not r.survived]
     beyond_counts: dict[str, int] = {}

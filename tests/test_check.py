@@ -203,3 +203,27 @@ def test_cli_pass_fail_and_bad_input(tmp_path, capsys):
         assert rc == 2 and says in err and err.count("\n") == 1, err
     rc = main(["check", str(tmp_path / "nope.onnx"), "--out", str(tmp_path / "x")])
     assert rc == 2 and "nope.onnx: policy file not found" in capsys.readouterr().err
+
+
+def test_command_scenarios_stay_inside_the_policy_command_range():
+    from gvhc.robustness.commands import sequence
+
+    lo, hi = (-0.5, -0.3, -0.2), (1.0, 0.3, 0.2)
+    tour = dict((round(t, 3), v) for t, v in sequence("tour", 8.0, lo, hi))
+    assert tour[0.0] == (0.0, 0.0, 0.2)  # turn: 1 rad/s is five times this policy's limit
+    assert tour[2.0] == (0.5, 0.0, 0.0) and tour[5.6] == (-0.3, 0.0, 0.0)
+    assert sequence("reverse", 8.0, (0.0, -0.3, -0.2), hi) == [(0.0, (0.0, 0.0, 0.0))]  # cannot walk back: stands
+    assert sequence("turn", 8.0) == [(0.0, (0.0, 0.0, 1.0))]  # no range given: the scenario as it is
+
+
+def test_check_takes_the_pd_model_from_the_policy_and_words_a_nominal_fall_consistently(tmp_path, capsys):
+    mjlab = ROOT / "tests" / "fixtures" / "mjlab" / "policy.onnx"  # trained 2 iterations: it falls
+    rc = main(["check", str(mjlab), "--out", str(tmp_path / "mj"), "--factors", "pd_model", "--scenarios", "0",
+               "--duration", "4", "--workers", "1"])
+    out = capsys.readouterr()
+    assert rc == 1 and "motor PD model: implicit (the policy's own" in out.err
+    doc = json.loads((tmp_path / "mj" / "check.json").read_text())
+    assert doc["plan"]["pd_model"] == "implicit"
+    assert "FAIL: nominal FELL" in out.out
+    assert "margins: none: the policy fell in the nominal scenario itself" in out.out
+    assert "no single factor toppled" not in out.out
