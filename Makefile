@@ -40,7 +40,12 @@ mjlab-fixtures: setup setup-mjlab
 	$(MJLAB_ENV) $(MJLAB_VENV)/bin/python scripts/mjlab_fixtures.py --motion out/mjlab-fixture/mjlab/motion.npz \
 		--out tests/fixtures/mjlab --iterations 2 --num-envs 8 --steps 20
 
+# make test also builds the mjlab venv for the mjlab smoke test; where that fails, the test skips with the
+# reason written here rather than the whole suite failing
 test: setup
+	@rm -f $(MJLAB_VENV).failed
+	@$(MAKE) --no-print-directory setup-mjlab || { echo "make setup-mjlab failed (exit $$?) on $$(date -u +%F)" \
+		> $(MJLAB_VENV).failed; echo "warning: the mjlab venv was not built; its smoke test will skip"; }
 	$(PY) -m pytest -p no:cacheprovider tests
 
 demo: setup

@@ -17,57 +17,21 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import sys
 import tempfile
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
-import mjlab.tasks  # noqa: F401  (registers the tasks)
-from mjlab.envs import ManagerBasedRlEnv
-from mjlab.rl import MjlabOnPolicyRunner, RslRlVecEnvWrapper
-from mjlab.tasks.registry import load_env_cfg, load_rl_cfg, load_runner_cls
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mjlab_train import make_env, train  # noqa: E402  (the one home of the training run)
 
-TASK = "Mjlab-Tracking-Flat-Unitree-G1-No-State-Estimation"
-
-
-def _env(motion: Path, num_envs: int, play: bool) -> ManagerBasedRlEnv:
-    cfg = load_env_cfg(TASK, play=play)
-    if play:
-        # mjlab's anchor term reads the true torso pose and its joint_pos term the encoders, with a startup
-        # bias of up to 0.01 rad: a robot has only its encoders, so the recording runs without that bias
-        cfg.events.pop("encoder_bias", None)
-    cfg.commands["motion"].motion_file = str(motion)
-    cfg.scene.num_envs = num_envs
-    return ManagerBasedRlEnv(cfg=cfg, device="cpu")
-
-
-def train(motion: Path, out: Path, iterations: int, num_envs: int, seed: int) -> tuple[Path, object]:
-    torch.manual_seed(seed)
-    env = _env(motion, num_envs, play=False)
-    rl = load_rl_cfg(TASK)
-    rl.max_iterations = iterations
-    rl.seed = seed
-    rl.logger = "tensorboard"
-    wrapped = RslRlVecEnvWrapper(env, clip_actions=rl.clip_actions)
-    log_dir = Path(tempfile.mkdtemp(prefix="mjlab_fixture_"))
-    runner_cls = load_runner_cls(TASK) or MjlabOnPolicyRunner
-    runner = runner_cls(wrapped, asdict(rl), str(log_dir), "cpu", registry_name=None)
-    runner.learn(num_learning_iterations=iterations, init_at_random_ep_len=True)
-    runner.save(str(log_dir / "model_final.pt"))
-    onnx = sorted(log_dir.rglob("*.onnx"))
-    if not onnx:
-        raise SystemExit(f"mjlab's runner wrote no ONNX under {log_dir}")
-    out.mkdir(parents=True, exist_ok=True)
-    shutil.copy(onnx[-1], out / "policy.onnx")
-    policy = runner.get_inference_policy(device="cpu")
-    env.close()
-    return out / "policy.onnx", policy
+from mjlab.rl import RslRlVecEnvWrapper  # noqa: E402
 
 
 def record(motion: Path, policy, steps: int) -> dict[str, np.ndarray]:
-    env = _env(motion, 1, play=True)
+    env = make_env(motion, 1, play=True, device="cpu")
     wrapped = RslRlVecEnvWrapper(env)
     obs = wrapped.get_observations()
     robot = env.scene["robot"]
@@ -103,7 +67,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20, help="policy steps of the recorded play")
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args()
-    onnx, policy = train(a.motion, a.out, a.iterations, a.num_envs, a.seed)
+    a.out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="mjlab_fixture_") as tmp:
+        onnx, policy = train(a.motion, Path(tmp), a.iterations, a.num_envs, a.seed)
+        shutil.copy(onnx, a.out / "policy.onnx")
+    onnx = a.out / "policy.onnx"
     np.savez_compressed(a.out / "observations.npz", **record(a.motion, policy, a.steps))
     print(f"wrote {onnx} and {a.out / 'observations.npz'}")
 

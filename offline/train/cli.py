@@ -7,6 +7,8 @@ from pathlib import Path
 
 
 def cmd_train(a: argparse.Namespace) -> int:
+    if a.engine == "mjlab":
+        return _train_mjlab(a)
     from dataclasses import replace
 
     from gvhc.offline.train.config import TrainConfig
@@ -19,6 +21,25 @@ def cmd_train(a: argparse.Namespace) -> int:
     ck = train(a.run_dir, a.iterations, cfg, reference=a.reference, scene=scene, out=a.out, resume=a.resume,
                max_seconds=a.max_minutes * 60.0 if a.max_minutes else None)
     print(f"final checkpoint: {ck}")
+    return 0
+
+
+def _train_mjlab(a: argparse.Namespace) -> int:
+    import sys
+
+    from gvhc.offline.train.mjlab_engine import train_mjlab
+    from gvhc.runtime.errors import ConfigError
+
+    unsupported = [f for f, v in (("--threads", a.threads), ("--config", a.config), ("--reference", a.reference),
+                                  ("--scene", a.scene)) if v is not None]
+    if unsupported:
+        raise ConfigError(f"--engine mjlab: {', '.join(unsupported)} not taken (mjlab's task trains RUN_DIR/"
+                          f"reference.npz on a plane, with its own G1 actuators and settings)")
+    out = a.out or a.run_dir / "train_mjlab"
+    onnx = train_mjlab(a.run_dir, out, iterations=a.iterations, num_envs=a.num_envs,
+                       seed=a.seed if a.seed is not None else 1, gpus=a.gpus, max_minutes=a.max_minutes,
+                       resume=a.resume, say=lambda m: print(m, file=sys.stderr, flush=True))
+    print(f"wrote {onnx}: gvhc run --policy {onnx}")
     return 0
 
 
@@ -55,6 +76,9 @@ def cmd_export_mjlab(a: argparse.Namespace) -> int:
 def add_train_parsers(sub) -> None:
     t = sub.add_parser("train", help="train a tracking policy on RUN_DIR/reference.npz (rsl-rl PPO in MuJoCo)")
     t.add_argument("run_dir", type=Path)
+    t.add_argument("--engine", choices=["gvhc", "mjlab"], default="gvhc",
+                   help="gvhc: the project's CPU trainer; mjlab: mjlab 1.6.0 itself, in its venv (make setup-mjlab)")
+    t.add_argument("--gpus", help="--engine mjlab: a GPU index (default: the CPU)")
     t.add_argument("--iterations", type=int, default=1000)
     t.add_argument("--max-minutes", type=float, help="stop after this long (at an iteration boundary)")
     t.add_argument("--num-envs", type=int)
