@@ -45,7 +45,8 @@ def cmd_run(a: argparse.Namespace) -> int:
     opts = RunOptions(
         robot=a.robot or PEERS[a.peer].robot, bridge=a.bridge, policy=a.policy, policy_config=a.policy_config,
         command=parse_command(a.command), duration_s=a.duration, lockstep=a.lockstep, tick_dt=1.0 / a.rate,
-        physics_dt=a.physics_dt, pd_model=a.pd_model, scene=a.scene, initial_pose=a.initial_pose, schedule=a.schedule,
+        physics_dt=a.physics_dt, pd_model=a.pd_model, scene=a.scene, initial_pose=a.initial_pose,
+        sim_privileged=a.sim_privileged, schedule=a.schedule,
         log=a.log, status=a.status, wire=wire,
         operator=a.operator, watchdog_ticks=a.watchdog_ticks, osqp_filter=a.osqp_filter,
         operator_zenoh=tuple(a.operator_connect or ()), operator_listen=tuple(a.operator_listen or ()),
@@ -192,6 +193,9 @@ def add_run_parsers(sub) -> None:
                    help="simulated motor PD (default: the policy's metadata pd_model, else explicit)")
     r.add_argument("--scene", type=Path, help="terrain and start pose for the simulator (e.g. RUN_DIR/scene.xml)")
     r.add_argument("--initial-pose", choices=["default", "zero"], default="default")
+    r.add_argument("--sim-privileged", action="store_true",
+                   help="--bridge mujoco: give the policy what a G1 cannot measure (base_lin_vel) from the "
+                        "simulator's ground truth; such a policy cannot be armed on a robot")
     r.add_argument("--schedule", default=None, help="scripted modes, e.g. stand@0,run@2 (default: stand@0, "
                    "and run@2 when a policy is given)")
     r.add_argument("--operator", choices=["schedule", "remote", "keyboard", "zenoh"], default="schedule",

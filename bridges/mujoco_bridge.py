@@ -46,7 +46,10 @@ class MujocoBridge:
         *,
         lockstep: bool = True,
         initial_pose: InitialPose = "default",
+        privileged: bool = False,
     ) -> None:
+        """privileged: fill the state's base_lin_vel_b (the IMU's true linear velocity, IMU frame), which a
+        robot cannot measure: for policies trained on it, in simulation only."""
         self.cfg = cfg
         self.opts = opts or SimOptions()
         self.model, self.idx = build_model(cfg, self.opts)
@@ -82,6 +85,12 @@ class MujocoBridge:
         # what read() and ground_truth() return, refilled in place every call (the contract: valid until the
         # next call; copy to keep)
         self._state = RobotState.packed_zeros(n)
+        self.privileged = privileged
+        if privileged:
+            self._state.base_lin_vel_b = np.zeros(3)
+            self._r_imu_b = self.model.site_pos[site].copy()  # IMU site in the base frame [m]
+            self._R_base_w = np.empty(9)
+            self._v_b = np.empty(3)
         self._gt = BasePose()
         self._quat_inv = np.zeros(4)
         self._tau = np.zeros(na)  # explicit PD scratch
@@ -170,6 +179,12 @@ class MujocoBridge:
             mujoco.mju_mulQuat(st.quat_wxyz, self._quat_w, self._q_base_imu)
             np.matmul(self._R_imu_base, self._rate_b, out=st.gyro)
         np.copyto(st.acc, self._acc_view)
+        if self.privileged:
+            # v_imu = R_base^T v_base_w + w_b x r_imu_b, then into the IMU frame (the same state as the gyro)
+            mujoco.mju_quat2Mat(self._R_base_w, self._quat_w)
+            np.matmul(self._R_base_w.reshape(3, 3).T, self._vel_w_view, out=self._v_b)
+            self._v_b += np.cross(self._rate_b, self._r_imu_b)
+            np.matmul(self._R_imu_base, self._v_b, out=st.base_lin_vel_b)
         st.t = self.sim_time
         st.tick = self._tick
         st.remote = _NO_REMOTE

@@ -24,7 +24,7 @@ from gvhc.runtime.contracts import Bridge, Operator, SimBridge, TickLog
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.loop import Runtime
 from gvhc.runtime.onnx_policy import OnnxPolicy
-from gvhc.runtime.policy_config import PolicyConfig, load_policy_config
+from gvhc.runtime.policy_config import PRIVILEGED_TERMS, PolicyConfig, load_policy_config
 from gvhc.runtime.records import Mode
 from gvhc.robot.config import RobotConfig, load_robot_config
 
@@ -44,6 +44,7 @@ class RunOptions:
     pd_model: str | None = None
     scene: Path | None = None  # a scene file (robot/scene_file.py), e.g. RUN_DIR/scene.xml
     initial_pose: str = "default"
+    sim_privileged: bool = False  # the simulator gives what a G1 cannot measure (base_lin_vel): sim only
     schedule: str | None = None  # None: stand@0, and run@2 when a policy is given
     log: Path | None = None
     status: bool | None = None  # the one-line status on stderr; None: when stderr is a terminal
@@ -204,7 +205,8 @@ def _make_bridge(robot: RobotConfig, opts: RunOptions, peer):
         from gvhc.robot.mujoco_model import SimOptions
 
         return MujocoBridge(robot, SimOptions(dt=opts.physics_dt, pd_model=opts.pd_model, scene=opts.scene),  # type: ignore[arg-type]
-                            lockstep=opts.lockstep, initial_pose=opts.initial_pose)  # type: ignore[arg-type]
+                            lockstep=opts.lockstep, initial_pose=opts.initial_pose,  # type: ignore[arg-type]
+                            privileged=opts.sim_privileged)
     if opts.bridge in ("dds", "zenoh"):
         from gvhc.bridges.g1_bridge import G1Bridge
         from gvhc.bridges.transport import open_transport
@@ -302,6 +304,13 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
     if opts.operator == "schedule":
         check_schedule(schedule)
     policy = load_policy(robot, opts.policy, opts.policy_config) if opts.policy else None
+    if opts.sim_privileged and opts.bridge != "mujoco":
+        raise ConfigError(f"--sim-privileged: only the in-process simulator has ground truth (--bridge {opts.bridge} "
+                          f"is a robot, real or virtual, behind the wire)")
+    privileged = sorted({t.name for t in policy.cfg.observations} & set(PRIVILEGED_TERMS)) if policy else []
+    if privileged and not opts.sim_privileged:
+        raise ConfigError(f"policy {policy.cfg.source}: observes {privileged}, which a G1 cannot measure: it cannot "  # type: ignore[union-attr]
+                          f"be armed on a robot; in simulation, pass --sim-privileged (the simulator's ground truth)")
     if log is not None and (opts.log is not None or opts.live is not None):
         raise ConfigError("build_run: a log seam and --log/--live together; the seam replaces the run's log")
     if opts.operator not in ("schedule", "remote", "keyboard", "zenoh"):

@@ -6,7 +6,6 @@ from __future__ import annotations
 from gvhc.runtime.errors import ConfigError
 
 UNMEASURED = {
-    "base_lin_vel": "the base's linear velocity (the G1 has no velocity sensor; needs state estimation)",
     "motion_anchor_pos_b": "the reference anchor's position relative to the robot's (needs the robot's "
                            "world position: state estimation)",
     "height_scan": "a terrain height scan (no such sensor on the G1)",
@@ -23,6 +22,8 @@ SAME_MEANING = {
     "last_action": "last_action",
     "motion_anchor_ori_b": "motion_anchor_ori_b",
     "velocity_commands": "velocity_command",
+    "base_lin_vel": "base_lin_vel",  # privileged: a robot cannot measure it (gvhc run refuses it without
+                                     # --sim-privileged, which only the simulator can honour)
 }
 
 

@@ -11,9 +11,11 @@ term ``observation_terms_scale`` (a per-dimension scale joined by ';'), ``observ
 What the metadata does not say is taken from mjlab's G1 task configurations, named here: the policy
 runs every 4 physics steps of 5 ms (50 Hz), and the action is an offset from the default pose.
 
-Observation terms map onto the runtime's by meaning. Terms the G1 cannot measure (the base's linear
-velocity, the anchor's position, a height scan) are refused here with the reason: such a policy is the
-"with state estimation" variant, and mjlab's ``-No-State-Estimation`` tasks train the deployable one.
+Observation terms map onto the runtime's by meaning. The base's linear velocity, which a G1 cannot
+measure, maps onto the privileged term ``base_lin_vel``: such a policy runs in simulation with
+``--sim-privileged`` and is never armed on a robot. Terms with no such source (the anchor's position, a
+height scan) are refused here with the reason: mjlab's ``-No-State-Estimation`` tasks train the
+deployable tracking policy.
 """
 
 from __future__ import annotations

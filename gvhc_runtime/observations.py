@@ -68,7 +68,7 @@ def term_dims(cfg: PolicyConfig, n_joints: int) -> dict[str, int]:
     computes them batched and lays them out with :func:`assemble`."""
     return {"base_ang_vel": 3, "projected_gravity": 3, "velocity_command": 3, "joint_pos_rel": n_joints,
             "joint_vel": n_joints, "last_action": cfg.n_action, "gait_phase": 2, "motion_joint_pos": n_joints,
-            "motion_joint_vel": n_joints, "motion_anchor_ori_b": 6}
+            "motion_joint_vel": n_joints, "motion_anchor_ori_b": 6, "base_lin_vel": 3}
 
 
 def assemble(cfg: PolicyConfig, terms: dict[str, np.ndarray], n_joints: int) -> np.ndarray:
@@ -142,6 +142,11 @@ class ObservationBuilder:
         elif name == "projected_gravity":
             w, x, y, z = state.quat_wxyz.tolist()
             v[0], v[1], v[2] = 2.0 * (w * y - x * z), -2.0 * (w * x + y * z), -(w * w - x * x - y * y + z * z)
+        elif name == "base_lin_vel":
+            if state.base_lin_vel_b is None:
+                raise ConfigError("observation base_lin_vel: this bridge gives no linear velocity (a robot cannot "
+                                  "measure it; the simulator gives it with --sim-privileged)")
+            v[:] = state.base_lin_vel_b
         elif name == "velocity_command":
             v[:] = ctx.command
         elif name == "joint_pos_rel":

@@ -29,9 +29,11 @@ ObsTermName = Literal[
     "motion_joint_pos",  # the reference's joint positions at this step's frame, absolute [rad] (n_policy)
     "motion_joint_vel",  # the reference's joint velocities at this step's frame [rad/s] (n_policy)
     "motion_anchor_ori_b",  # reference anchor orientation in the robot anchor's frame, R[:, :2] row-major (6)
+    "base_lin_vel",  # IMU linear velocity, IMU frame [m/s] (3): privileged, a simulator's ground truth only
 ]
 
 MOTION_TERMS = ("motion_joint_pos", "motion_joint_vel", "motion_anchor_ori_b")
+PRIVILEGED_TERMS = ("base_lin_vel",)  # a G1 cannot measure them: simulation with --sim-privileged only
 
 
 class _Strict(BaseModel):

@@ -56,6 +56,9 @@ class RobotState:
     base_height_m: float | None = None  # only from a bridge with a height estimate (the G1 has none)
     mode_machine: int | None = None  # the G1's LowState_.mode_machine (None: a bridge without one)
     bad_crc: int | None = None  # states the bridge dropped for a bad CRC so far (None: no CRC on this bridge)
+    # (3,) the IMU's linear velocity in its own frame [m/s]: privileged, from a simulator asked for it (None
+    # on a robot, which cannot measure it)
+    base_lin_vel_b: np.ndarray | None = None
     # (2, n) with rows q, dq when q and dq are views of it (a bridge that packs them), so the safety checks
     # handle both in one numpy call; None otherwise
     qdq: np.ndarray | None = None
@@ -91,7 +94,7 @@ class RobotState:
         return RobotState(self.t, self.tick, self.q.copy(), self.dq.copy(), self.tau_est.copy(),
                           self.quat_wxyz.copy(), self.gyro.copy(), self.acc.copy(), self.remote,
                           c(self.motor_temp), c(self.motor_fault), self.base_height_m, self.mode_machine,
-                          self.bad_crc)
+                          self.bad_crc, base_lin_vel_b=c(self.base_lin_vel_b))
 
 
 @dataclass(slots=True)

@@ -236,7 +236,8 @@ def run_scenario(spec: CheckSpec, sc: Scenario) -> ScenarioResult:
     opts = RunOptions(robot=spec.robot, bridge="mujoco", policy=policy, policy_config=policy_cfg,
                       duration_s=sc.duration_s, lockstep=True, tick_dt=spec.tick_dt,
                       physics_dt=float(v.get("physics_dt_ms", 2.0)) * 1e-3, pd_model=str(v.get("pd_model", "explicit")),
-                      schedule=f"stand@0,run@{spec.run_at_s:g}")
+                      schedule=f"stand@0,run@{spec.run_at_s:g}",
+                      sim_privileged=True)  # a check is simulation only: a simulation-only policy can be checked
     n = int(round(sc.duration_s / spec.tick_dt))
     strength = float(v.get("motor_strength", 1.0))
     seams = _ScenarioSeams(spec, sc, n, strength)

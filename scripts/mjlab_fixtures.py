@@ -25,20 +25,20 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mjlab_train import make_env, train  # noqa: E402  (the one home of the training run)
+from mjlab_train import TASK, VELOCITY_TASK, make_env, train  # noqa: E402  (the one home of the training run)
 
 from mjlab.rl import RslRlVecEnvWrapper  # noqa: E402
 
 
-def record(motion: Path, policy, steps: int) -> dict[str, np.ndarray]:
-    env = make_env(motion, 1, play=True, device="cpu")
+def record(motion: Path | None, policy, steps: int, task: str) -> dict[str, np.ndarray]:
+    env = make_env(motion, 1, play=True, device="cpu", task=task)
     wrapped = RslRlVecEnvWrapper(env)
     obs = wrapped.get_observations()
     robot = env.scene["robot"]
-    cmd = env.command_manager.get_term("motion")
-    imu = env.scene["robot/imu_ang_vel"]  # the gyro sensor mjlab's base_ang_vel term reads
-    rows: dict[str, list] = {k: [] for k in ("joint_pos_biased", "joint_pos", "joint_vel", "pelvis_quat_w", "gyro", "time_step",
-                                              "obs", "action")}
+    gyro, vel = env.scene["robot/imu_ang_vel"], env.scene["robot/imu_lin_vel"]  # what base_ang/lin_vel read
+    keys = ("joint_pos_biased", "joint_pos", "joint_vel", "pelvis_quat_w", "gyro", "lin_vel", "obs", "action",
+            "time_step" if motion is not None else "command")
+    rows: dict[str, list] = {k: [] for k in keys}
     pelvis = robot.body_names.index("pelvis")
     for _ in range(steps):
         with torch.no_grad():
@@ -47,8 +47,12 @@ def record(motion: Path, policy, steps: int) -> dict[str, np.ndarray]:
         rows["joint_pos"].append(robot.data.joint_pos[0].numpy().copy())
         rows["joint_vel"].append(robot.data.joint_vel[0].numpy().copy())
         rows["pelvis_quat_w"].append(robot.data.body_link_quat_w[0, pelvis].numpy().copy())
-        rows["gyro"].append(imu.data[0].numpy().copy())
-        rows["time_step"].append(int(cmd.time_steps[0]))
+        rows["gyro"].append(gyro.data[0].numpy().copy())
+        rows["lin_vel"].append(vel.data[0].numpy().copy())
+        if motion is not None:
+            rows["time_step"].append(int(env.command_manager.get_term("motion").time_steps[0]))
+        else:
+            rows["command"].append(env.command_manager.get_command("twist")[0].numpy().copy())
         rows["obs"].append(obs["actor"][0].numpy().copy())
         rows["action"].append(action[0].numpy().copy())
         obs, *_ = wrapped.step(action)
@@ -67,13 +71,14 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20, help="policy steps of the recorded play")
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args()
-    a.out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="mjlab_fixture_") as tmp:
-        onnx, policy = train(a.motion, Path(tmp), a.iterations, a.num_envs, a.seed)
-        shutil.copy(onnx, a.out / "policy.onnx")
-    onnx = a.out / "policy.onnx"
-    np.savez_compressed(a.out / "observations.npz", **record(a.motion, policy, a.steps))
-    print(f"wrote {onnx} and {a.out / 'observations.npz'}")
+    for name, task, motion in (("", TASK, a.motion), ("velocity_", VELOCITY_TASK, None)):
+        out = a.out / f"{name}policy.onnx"
+        a.out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix="mjlab_fixture_") as tmp:
+            onnx, policy = train(motion, Path(tmp), a.iterations, a.num_envs, a.seed, task=task)
+            shutil.copy(onnx, out)
+        np.savez_compressed(a.out / f"{name}observations.npz", **record(motion, policy, a.steps, task))
+        print(f"wrote {out} and {a.out / f'{name}observations.npz'}")
 
 
 if __name__ == "__main__":

@@ -25,34 +25,38 @@ from mjlab.rl import MjlabOnPolicyRunner, RslRlVecEnvWrapper
 from mjlab.tasks.registry import load_env_cfg, load_rl_cfg, load_runner_cls
 
 TASK = "Mjlab-Tracking-Flat-Unitree-G1-No-State-Estimation"
+VELOCITY_TASK = "Mjlab-Velocity-Flat-Unitree-G1"  # its actor observes base_lin_vel: a simulation-only policy
 
 
-def make_env(motion: Path, num_envs: int, play: bool, device: str) -> ManagerBasedRlEnv:
-    cfg = load_env_cfg(TASK, play=play)
+def make_env(motion: Path | None, num_envs: int, play: bool, device: str, task: str = TASK) -> ManagerBasedRlEnv:
+    """mjlab's env of ``task``; motion: the tracking task's motion file (None for the velocity task)."""
+    cfg = load_env_cfg(task, play=play)
     if play:
         # mjlab's anchor term reads the true torso pose and its joint_pos term the encoders, with a startup
         # bias of up to 0.01 rad: a robot has only its encoders, so a recorded play runs without that bias
         cfg.events.pop("encoder_bias", None)
-    cfg.commands["motion"].motion_file = str(motion)
+    if motion is not None:
+        cfg.commands["motion"].motion_file = str(motion)
     cfg.scene.num_envs = num_envs
     return ManagerBasedRlEnv(cfg=cfg, device=device)
 
 
-def train(motion: Path, out: Path, iterations: int, num_envs: int, seed: int, *, device: str = "cpu",
-          resume: Path | None = None, max_minutes: float | None = None):
+def train(motion: Path | None, out: Path, iterations: int, num_envs: int, seed: int, *, device: str = "cpu",
+          resume: Path | None = None, max_minutes: float | None = None, task: str = TASK):
     """Train, save, and copy the last exported ONNX to OUT/policy.onnx; returns (that path, the inference
     policy)."""
     torch.manual_seed(seed)
-    env = make_env(motion, num_envs, play=False, device=device)
-    rl = load_rl_cfg(TASK)
+    env = make_env(motion, num_envs, play=False, device=device, task=task)
+    rl = load_rl_cfg(task)
     rl.max_iterations = iterations
     rl.seed = seed
     rl.logger = "tensorboard"
     wrapped = RslRlVecEnvWrapper(env, clip_actions=rl.clip_actions)
     log_dir = out / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
-    runner_cls = load_runner_cls(TASK) or MjlabOnPolicyRunner
-    runner = runner_cls(wrapped, asdict(rl), str(log_dir), device, registry_name=None)
+    runner_cls = load_runner_cls(task) or MjlabOnPolicyRunner
+    kwargs = {"registry_name": None} if task == TASK else {}
+    runner = runner_cls(wrapped, asdict(rl), str(log_dir), device, **kwargs)
     if resume is not None:
         runner.load(str(resume))
     t0 = time.perf_counter()

@@ -98,7 +98,7 @@ def test_a_policy_that_observes_what_the_g1_cannot_measure_is_refused_with_the_t
     for key in ("observation_terms_scale", "observation_terms_clip", "observation_terms_history_length",
                 "observation_terms_flatten_history_dim"):
         meta[key] = ",".join([meta[key].split(",")[0]] * 8)
-    with pytest.raises(ConfigError, match=r"cannot measure: motion_anchor_pos_b: .*; base_lin_vel: .*"
+    with pytest.raises(ConfigError, match=r"cannot measure: motion_anchor_pos_b: .*state estimation.*"
                                           r"-No-State-Estimation"):
         mjlab_policy_config(POLICY, meta, n_frames=76)
 
@@ -133,3 +133,66 @@ def test_policy_diff_lists_what_differs_and_says_so_in_its_exit_status():
     assert other.returncode == 1
     assert "pd_model" in other.stdout and "A implicit" in other.stdout and "B explicit" in other.stdout
     assert "obs width" in other.stdout and "A 154" in other.stdout
+
+
+VELOCITY = FIX / "velocity_policy.onnx"
+
+
+def test_an_mjlab_velocity_policy_reads_its_metadata_and_its_observations_equal_mjlab(g1_cfg):
+    with np.load(FIX / "velocity_observations.npz") as z:
+        rec = {k: z[k] for k in z.files}
+    policy = OnnxPolicy(VELOCITY)
+    c = policy.cfg
+    assert c.motion is None and policy.n_obs == 99
+    assert [t.name for t in c.observations] == ["base_lin_vel", "base_ang_vel", "projected_gravity", "joint_pos_rel",
+                                                "joint_vel", "last_action", "velocity_command"]
+    ctl = PolicyController(g1_cfg, policy, tick_dt=0.002)
+    slots = [g1_cfg.index_of(str(n)) for n in rec["joint_names"]]
+    n = g1_cfg.n
+    last = np.zeros(len(slots))
+    for k in range(len(rec["obs"])):
+        state = RobotState(t=0.0, tick=k, q=np.zeros(n), dq=np.zeros(n), tau_est=np.zeros(n),
+                           quat_wxyz=rec["pelvis_quat_w"][k].astype(np.float64), gyro=rec["gyro"][k].astype(np.float64),
+                           acc=np.array([0.0, 0.0, 9.81]), base_lin_vel_b=rec["lin_vel"][k].astype(np.float64))
+        state.q[slots] = rec["joint_pos_biased"][k]
+        state.dq[slots] = rec["joint_vel"][k]
+        ctx = ObsContext(command=rec["command"][k].astype(np.float64), last_action=last)
+        obs = ctl.obs_builder.build(state, ctx).copy()
+        np.testing.assert_allclose(obs, rec["obs"][k], atol=1e-5, err_msg=f"policy step {k}")
+        action = policy.act(obs)
+        np.testing.assert_allclose(action, rec["action"][k], atol=1e-5, err_msg=f"policy step {k}")
+        last = action
+
+
+def test_a_policy_observing_base_lin_vel_runs_only_in_simulation_with_sim_privileged(tmp_path):
+    refused = _gvhc("run", "--policy", str(VELOCITY), "--lockstep", "--duration", "1", "--no-status")
+    assert refused.returncode == 2 and "observes ['base_lin_vel'], which a G1 cannot measure" in refused.stderr
+    assert "--sim-privileged" in refused.stderr and "Traceback" not in refused.stderr
+    wire = _gvhc("run", "--policy", str(VELOCITY), "--bridge", "dds", "--sim-privileged", "--duration", "1")
+    assert wire.returncode == 2 and "only the in-process simulator has ground truth" in wire.stderr
+    summary = tmp_path / "s.json"
+    ran = _gvhc("run", "--policy", str(VELOCITY), "--lockstep", "--sim-privileged", "--command", "vx=0.3",
+                "--duration", "4", "--schedule", "stand@0,run@2", "--no-status", "--summary-json", str(summary))
+    s = json.loads(summary.read_text())
+    assert s["policy_rate_hz_in_run"] == pytest.approx(50.0, rel=0.02), ran.stderr
+    assert s["final_mode"] == "RUN" or (ran.returncode != 0 and s["exit_reason"]), ran.stderr
+
+
+def test_the_simulator_privileged_velocity_is_what_mujoco_velocimeter_reads(g1_cfg):
+    import mujoco
+
+    from gvhc.bridges.mujoco_bridge import MujocoBridge
+
+    bridge = MujocoBridge(g1_cfg, privileged=True)
+    d = bridge.data
+    rng = np.random.default_rng(5)
+    sensor = mujoco.mj_name2id(bridge.model, mujoco.mjtObj.mjOBJ_SENSOR, "imu_lin_vel")  # the MJCF's own
+    adr = bridge.model.sensor_adr[sensor]
+    for _ in range(10):
+        d.qvel[:] = rng.normal(0.0, 1.0, bridge.model.nv)
+        d.qpos[3:7] = rng.normal(size=4)
+        d.qpos[3:7] /= np.linalg.norm(d.qpos[3:7])
+        mujoco.mj_forward(bridge.model, d)  # sensors of this very state
+        st = bridge.read()
+        np.testing.assert_allclose(st.base_lin_vel_b, d.sensordata[adr:adr + 3], atol=1e-9)
+    assert MujocoBridge(g1_cfg).read().base_lin_vel_b is None  # not privileged: nothing a robot lacks

@@ -149,8 +149,8 @@ def test_gvhc_run_takes_the_export_directory_with_no_other_flag(tmp_path, g1_cfg
 
 
 def test_unmeasurable_terms_and_bad_slots_are_refused_with_the_reason(tmp_path, g1_cfg):
-    d = write_export(tmp_path / "lin", g1_cfg, terms=[("base_lin_vel", 3, 1.0)] + TERMS)
-    with pytest.raises(ConfigError, match=r"cannot measure: base_lin_vel: the base's linear velocity"):
+    d = write_export(tmp_path / "scan", g1_cfg, terms=[("height_scan", 3, 1.0)] + TERMS)
+    with pytest.raises(ConfigError, match=r"cannot measure: height_scan: a terrain height scan"):
         load_policy(g1_cfg, d, None)
     d = write_export(tmp_path / "slots", g1_cfg)
     y = d / "params" / "deploy.yaml"
