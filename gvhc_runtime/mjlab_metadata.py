@@ -7,6 +7,8 @@ term ``observation_terms_scale`` (a per-dimension scale joined by ';'), ``observ
 ('lo;hi', '-inf;inf' for none), ``observation_terms_history_length`` (0: none) and
 ``observation_terms_flatten_history_dim``; the tracking runner adds ``anchor_body_name`` and
 ``body_names`` (the bodies of the motion outputs). Booleans and integers come out as numbers ('1.000').
+BeyondMimic's exporter (whole_body_tracking, on Isaac Lab) writes the same keys without the
+``observation_terms_*`` ones, with ``observation_history_lengths`` (1 for none) and no scales (1).
 
 What the metadata does not say is taken from mjlab's G1 task configurations, named here: the policy
 runs every 4 physics steps of 5 ms (50 Hz), and the action is an offset from the default pose.
@@ -116,7 +118,10 @@ def mjlab_policy_config(onnx_path: str | Path, meta: dict[str, str], *, n_frames
     k = len(terms)
     scales = _per_term(meta, "observation_terms_scale", k, where, "1")
     clips = _per_term(meta, "observation_terms_clip", k, where, "-inf;inf")
-    hists = _per_term(meta, "observation_terms_history_length", k, where, "0")
+    if "observation_terms_history_length" in meta or "observation_history_lengths" not in meta:
+        hists = _per_term(meta, "observation_terms_history_length", k, where, "0")
+    else:  # BeyondMimic's exporter (whole_body_tracking): one length per term, 1 for none
+        hists = _per_term(meta, "observation_history_lengths", k, where, "1")
     flats = _per_term(meta, "observation_terms_flatten_history_dim", k, where, "1")
     refuse_unmeasured(terms, where, "Deploy the policy of mjlab's -No-State-Estimation task instead.")
     obs: list[dict] = []

@@ -29,6 +29,18 @@ def rec() -> dict[str, np.ndarray]:
         return {k: z[k] for k in z.files}
 
 
+def measured(rec: dict[str, np.ndarray], k: int, cfg) -> RobotState:
+    """What the robot measured at recorded policy step k, in motor order (mjlab's joints mapped by name)."""
+    n = cfg.n
+    state = RobotState(t=0.0, tick=k, q=np.zeros(n), dq=np.zeros(n), tau_est=np.zeros(n),
+                       quat_wxyz=rec["pelvis_quat_w"][k].astype(np.float64), gyro=rec["gyro"][k].astype(np.float64),
+                       acc=np.array([0.0, 0.0, 9.81]))
+    slots = [cfg.index_of(str(name)) for name in rec["joint_names"]]
+    state.q[slots] = rec["joint_pos_biased"][k]
+    state.dq[slots] = rec["joint_vel"][k]
+    return state
+
+
 def test_the_metadata_alone_is_the_contract():
     meta = read_metadata(POLICY)
     assert "gvhc_policy_config" not in meta
@@ -53,15 +65,9 @@ def test_the_runtime_computes_the_observations_mjlab_computed(rec, g1_cfg):
     policy = OnnxPolicy(POLICY)
     ctl = PolicyController(g1_cfg, policy, tick_dt=0.002)
     table = policy.motion_table
-    slots = [g1_cfg.index_of(str(n)) for n in rec["joint_names"]]
-    n = g1_cfg.n
-    last = np.zeros(len(slots))
+    last = np.zeros(len(rec["joint_names"]))
     for k in range(len(rec["obs"])):
-        state = RobotState(t=0.0, tick=k, q=np.zeros(n), dq=np.zeros(n), tau_est=np.zeros(n),
-                           quat_wxyz=rec["pelvis_quat_w"][k].astype(np.float64), gyro=rec["gyro"][k].astype(np.float64),
-                           acc=np.array([0.0, 0.0, 9.81]))
-        state.q[slots] = rec["joint_pos_biased"][k]
-        state.dq[slots] = rec["joint_vel"][k]
+        state = measured(rec, k, g1_cfg)
         f = int(rec["time_step"][k])
         # mjlab's play starts the robot on the reference's first frame, in the reference's own world: no yaw
         # to align, so the reference anchor is the graph's as it is
@@ -147,15 +153,10 @@ def test_an_mjlab_velocity_policy_reads_its_metadata_and_its_observations_equal_
     assert [t.name for t in c.observations] == ["base_lin_vel", "base_ang_vel", "projected_gravity", "joint_pos_rel",
                                                 "joint_vel", "last_action", "velocity_command"]
     ctl = PolicyController(g1_cfg, policy, tick_dt=0.002)
-    slots = [g1_cfg.index_of(str(n)) for n in rec["joint_names"]]
-    n = g1_cfg.n
-    last = np.zeros(len(slots))
+    last = np.zeros(len(rec["joint_names"]))
     for k in range(len(rec["obs"])):
-        state = RobotState(t=0.0, tick=k, q=np.zeros(n), dq=np.zeros(n), tau_est=np.zeros(n),
-                           quat_wxyz=rec["pelvis_quat_w"][k].astype(np.float64), gyro=rec["gyro"][k].astype(np.float64),
-                           acc=np.array([0.0, 0.0, 9.81]), base_lin_vel_b=rec["lin_vel"][k].astype(np.float64))
-        state.q[slots] = rec["joint_pos_biased"][k]
-        state.dq[slots] = rec["joint_vel"][k]
+        state = measured(rec, k, g1_cfg)
+        state.base_lin_vel_b = rec["lin_vel"][k].astype(np.float64)  # privileged: what mjlab's velocimeter read
         ctx = ObsContext(command=rec["command"][k].astype(np.float64), last_action=last)
         obs = ctl.obs_builder.build(state, ctx).copy()
         np.testing.assert_allclose(obs, rec["obs"][k], atol=1e-5, err_msg=f"policy step {k}")
@@ -196,3 +197,36 @@ def test_the_simulator_privileged_velocity_is_what_mujoco_velocimeter_reads(g1_c
         st = bridge.read()
         np.testing.assert_allclose(st.base_lin_vel_b, d.sensordata[adr:adr + 3], atol=1e-9)
     assert MujocoBridge(g1_cfg).read().base_lin_vel_b is None  # not privileged: nothing a robot lacks
+
+
+def test_a_beyondmimic_export_reads_the_same_way(tmp_path, g1_cfg):
+    """whole_body_tracking's exporter: mjlab's keys without observation_terms_*, observation_history_lengths
+    instead, values with three decimals, Isaac Lab's term names, the torso anchor."""
+    import onnx
+
+    from tests.onnx_helpers import motion_policy
+
+    rng = np.random.default_rng(0)
+    n = g1_cfg.n
+    jp, jv = rng.uniform(-0.3, 0.3, (12, n)), rng.normal(0, 1, (12, n))
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (12, 3, 1))
+    path = motion_policy(tmp_path, jp, jv, quat, anchor_body="torso_link", anchor_body_index=1, name="bm")
+    model = onnx.load(str(path))
+    del model.metadata_props[:]
+    kp, kd = g1_cfg.gain_arrays("stand")
+    f3 = lambda a: ",".join(f"{x:.3f}" for x in a)  # noqa: E731
+    for k, v in {"run_path": "wandb/run", "joint_names": ",".join(g1_cfg.joint_names), "joint_stiffness": f3(kp),
+                 "joint_damping": f3(kd), "default_joint_pos": f3(g1_cfg.q_default), "command_names": "motion",
+                 "observation_names": "command,motion_anchor_ori_b,base_ang_vel,joint_pos,joint_vel,actions",
+                 "observation_history_lengths": f3([1] * 6), "action_scale": f3([0.25] * n),
+                 "anchor_body_name": "torso_link", "body_names": "pelvis,torso_link,left_wrist_yaw_link"}.items():
+        model.metadata_props.add(key=k, value=v)
+    onnx.save(model, str(path))
+    policy = OnnxPolicy(path)
+    c = policy.cfg
+    assert [t.name for t in c.observations] == ["motion_joint_pos", "motion_joint_vel", "motion_anchor_ori_b",
+                                                "base_ang_vel", "joint_pos_rel", "joint_vel", "last_action"]
+    assert all(t.history == 1 and t.scale == 1.0 for t in c.observations)
+    assert c.motion.anchor_body == "torso_link" and c.motion.anchor_body_index == 1 and c.motion.n_frames == 12
+    np.testing.assert_allclose(c.kp, np.round(kp, 3))
+    PolicyController(g1_cfg, policy, tick_dt=0.002)  # the torso anchor through the waist: it builds

@@ -36,6 +36,9 @@ def test_train_on_mjlab_then_run_its_onnx(tmp_path):
     assert "iteration 2/2" in proc.stderr and "steps/s" in proc.stderr
     onnx = out / "policy.onnx"
     assert onnx.is_file() and (out / "mjlab_train.log").is_file() and any((out / "logs").rglob("model_*.pt"))
+    # one command from the run directory to a deployable file, evaluated by the project's own evaluation
+    ev = json.loads((out / "eval" / "eval.json").read_text())
+    assert "evaluated on flat ground" in proc.stdout and ev["frames"] >= 40 and ev["policy_steps_tracked"] >= 1
     summary = tmp_path / "s.json"
     r = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--policy", str(onnx), "--lockstep",
                         "--duration", "4", "--schedule", "stand@0,run@2", "--no-status", "--summary-json", str(summary)],

@@ -27,7 +27,7 @@ def cmd_train(a: argparse.Namespace) -> int:
 def _train_mjlab(a: argparse.Namespace) -> int:
     import sys
 
-    from gvhc.offline.train.mjlab_engine import train_mjlab
+    from gvhc.offline.train.mjlab_engine import evaluate_in_run_scene, train_mjlab
     from gvhc.runtime.errors import ConfigError
 
     unsupported = [f for f, v in (("--threads", a.threads), ("--config", a.config), ("--reference", a.reference),
@@ -40,6 +40,11 @@ def _train_mjlab(a: argparse.Namespace) -> int:
                        seed=a.seed if a.seed is not None else 1, gpus=a.gpus, max_minutes=a.max_minutes,
                        resume=a.resume, say=lambda m: print(m, file=sys.stderr, flush=True))
     print(f"wrote {onnx}: gvhc run --policy {onnx}")
+    r = evaluate_in_run_scene(onnx, a.run_dir, out)
+    where = f"in {r['scene']}" if r["scene"] else "on flat ground (the run has no scene)"
+    print(f"evaluated {where}: {'kept the G1 up' if r['kept_up'] else 'did not keep the G1 up'} over "
+          f"{r['policy_steps_tracked']}/{r['frames']} frames; joint error {r['joint_error_deg_mean']:.1f} deg mean, "
+          f"pelvis {100 * r['pelvis_position_error_m_mean']:.1f} cm mean ({out / 'eval' / 'eval.json'})")
     return 0
 
 

@@ -34,14 +34,17 @@ def evaluate_policy(policy: Path, out_dir: Path, stand_s: float = 2.0, pd_model:
     T = table.n_frames
     dt = pol.cfg.policy_dt
     log = out_dir / "eval_run.mcap"
+    summary = out_dir / "eval_run.json"
     cmd = [sys.executable, "-m", "gvhc.app.cli", "run", "--policy", str(policy), "--lockstep", "--duration",
            f"{stand_s + T * dt + 0.2:.3f}", "--schedule", f"stand@0,run@{stand_s}", "--pd-model", pd_model,
-           "--log", str(log), "--no-status"]
+           "--log", str(log), "--no-status", "--summary-json", str(summary)]
     if scene is not None:
         cmd += ["--scene", str(scene)]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-    if proc.returncode != 0:
+    # a run that fell or was damped exits non-zero and still has its log and summary: that is a result
+    if not summary.is_file() or not log.is_file():
         raise GvhcError(f"gvhc run failed: {proc.stderr[-2000:]}")
+    exit_reason = json.loads(summary.read_text()).get("exit_reason")
     data = read_log(log)
     rows = {int(t): i for i, t in enumerate(data.state["tick"])}
     gt_rows = {int(t): i for i, t in enumerate(data.ground_truth["tick"])}
@@ -55,7 +58,7 @@ def evaluate_policy(policy: Path, out_dir: Path, stand_s: float = 2.0, pd_model:
     q_err = np.abs(q - table.joint_pos[:k])
     pos = data.ground_truth["pos_w"][g]
     quat = data.ground_truth["quat_wxyz"][g]
-    ref = np.load(_reference_body_pos(policy))  # (T, 3) pelvis positions in the reference's world
+    ref = np.load(_reference_body_pos(policy, T))  # (T, 3) pelvis positions in the reference's world
     dyaw = quat_yaw(quat[0]) - quat_yaw(table.anchor_quat_wxyz[0])
     c, sn = np.cos(dyaw), np.sin(dyaw)
     Rz = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
@@ -73,21 +76,22 @@ def evaluate_policy(policy: Path, out_dir: Path, stand_s: float = 2.0, pd_model:
         "pelvis_position_error_m_mean": float(p_err.mean()), "pelvis_position_error_m_max": float(p_err.max()),
         "pelvis_height_error_m_mean": float(np.abs(height - ref[:k, 2]).mean()),
         "safety_events_during_tracking": [e["data"].get("code") for e in safety],
-        "log": str(log),
+        "run_exit_reason": exit_reason, "log": str(log),
     }
     (out_dir / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
 
 
-def _reference_body_pos(policy: Path) -> Path:
-    """The pelvis trajectory from the ONNX's own reference outputs, saved beside it (npy (T, 3))."""
+def _reference_body_pos(policy: Path, T: int) -> Path:
+    """The pelvis trajectory from the ONNX's own reference outputs (T frames), saved beside it (npy (T, 3)).
+    The pelvis is a body of mjlab's and of the project's exports (the anchor itself in the project's)."""
     import onnxruntime as ort
 
     sess = ort.InferenceSession(str(policy), providers=["CPUExecutionProvider"])
     n_obs = sess.get_inputs()[0].shape[1]
     meta = sess.get_modelmeta().custom_metadata_map
-    T = int(meta["reference_frames"])
-    anchor = meta["body_names"].split(",").index(meta.get("anchor_body_name", "pelvis"))
+    bodies = meta["body_names"].split(",")
+    anchor = bodies.index("pelvis") if "pelvis" in bodies else bodies.index(meta.get("anchor_body_name", "pelvis"))
     pos = np.stack([sess.run(["body_pos_w"], {"obs": np.zeros((1, n_obs), np.float32),
                                               "time_step": np.array([[float(t)]], np.float32)})[0][0, anchor]
                     for t in range(T)])

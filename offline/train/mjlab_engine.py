@@ -83,3 +83,14 @@ def train_mjlab(run_dir: Path, out: Path, *, iterations: int, num_envs: int | No
     if not onnx.is_file():
         raise GvhcError(f"mjlab training ended without {onnx}; see {out / 'mjlab_train.log'}")
     return onnx
+
+
+def evaluate_in_run_scene(onnx: Path, run_dir: Path, out: Path) -> dict:
+    """The project's evaluation of a tracking ONNX in `gvhc run` (joint and pelvis errors, falls), in the run's
+    recovered scene when it has one (mjlab trained on a plane), with mjlab's implicit PD."""
+    from gvhc.offline.train.evaluate import evaluate_policy
+
+    scene = next((p for p in (run_dir / "scene_reference.xml", run_dir / "scene_motion.xml") if p.is_file()), None)
+    result = evaluate_policy(onnx, out / "eval", pd_model="implicit", scene=scene)
+    result["scene"] = str(scene) if scene else None
+    return result
