@@ -161,17 +161,31 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
     from gvhc.runtime.realtime import enter_tick
 
     enter_tick(rt_opts, rt_report)
-    print(f"virtual G1 ({robot.name}) serving rt/lowstate over {a.transport} ({rt_report.line()})", file=sys.stderr,
-          flush=True)
+    pd_model = _sim_pd_model(a)
+    print(f"virtual G1 ({robot.name}, {pd_model} PD) serving rt/lowstate over {a.transport} ({rt_report.line()})",
+          file=sys.stderr, flush=True)
     st = serve(robot, tr, duration_s=a.duration, mode_machine=a.mode_machine, cmd_timeout_s=a.cmd_timeout,
                remote=remote, initial_pose=a.initial_pose, status_path=a.status_json,
-               sim=SimOptions(scene=a.scene), gantry=gantry, release_after_s=release_after_s)
+               sim=SimOptions(scene=a.scene, pd_model=pd_model), gantry=gantry, release_after_s=release_after_s)
     refused = ", ".join(f"{k} {v}" for k, v in sorted(st.refused.items())) or "none"
     print(f"virtual G1: {st.ticks} ticks, {st.commands_applied} commands applied, {st.dropped_bad_crc} bad CRC, "
           f"{st.dropped_mode_machine} wrong mode_machine, {st.commands_refused} refused ({refused}), "
           f"{st.other_writer_samples} samples of other writers ignored, {len(st.writers)} writer(s), "
           f"{st.timeouts} timeouts", file=sys.stderr)
     return 0
+
+
+def _sim_pd_model(a: argparse.Namespace) -> str:
+    """The virtual G1's motor PD: --pd-model, else the policy's own (what it was trained with), else explicit."""
+    if a.pd_model is not None:
+        return a.pd_model
+    if a.policy is None:
+        return "explicit"
+    from gvhc.deploy.wiring import policy_files
+    from gvhc.runtime.onnx_policy import read_metadata
+    from gvhc.runtime.policy_contract import pd_model_of
+
+    return pd_model_of(read_metadata(policy_files(a.policy, None)[0]))
 
 
 def add_run_parsers(sub) -> None:
@@ -239,6 +253,10 @@ def add_run_parsers(sub) -> None:
     sv.add_argument("--robot", default="g1_29dof")
     sv.add_argument("--transport", choices=["dds", "zenoh"], default="dds")
     sv.add_argument("--scene", type=Path, help="terrain and start pose (e.g. RUN_DIR/scene.xml)")
+    sv.add_argument("--pd-model", choices=["explicit", "implicit"], default=None,
+                    help="simulated motor PD (default: --policy's metadata pd_model, else explicit)")
+    sv.add_argument("--policy", type=Path, help="the policy that will be deployed: its PD model becomes the "
+                                               "simulated one (its ONNX metadata; mjlab's: implicit)")
     _wire_args(sv)
     sv.add_argument("--mode-machine", type=int, default=None, help="report and require this (default: config)")
     sv.add_argument("--cmd-timeout", type=float, default=0.1, help="zero torque after this long without commands [s]")

@@ -230,3 +230,20 @@ def test_a_beyondmimic_export_reads_the_same_way(tmp_path, g1_cfg):
     assert c.motion.anchor_body == "torso_link" and c.motion.anchor_body_index == 1 and c.motion.n_frames == 12
     np.testing.assert_allclose(c.kp, np.round(kp, 3))
     PolicyController(g1_cfg, policy, tick_dt=0.002)  # the torso anchor through the waist: it builds
+
+
+def test_the_virtual_g1_simulates_the_pd_model_the_policy_was_trained_with(tmp_path):
+    from tests.wire_helpers import domain_for, start_server, stop
+
+    p = start_server("dds", domain_for("mjlab-pd"), 0, tmp_path / "vg.json", "--policy", str(POLICY), duration=1.0)
+    try:
+        _, err = p.communicate(timeout=60)
+    finally:
+        stop(p)
+    assert "virtual G1 (g1_29dof, implicit PD)" in err, err
+    p = start_server("dds", domain_for("gym-pd"), 0, tmp_path / "vg2.json", duration=1.0)
+    try:
+        _, err = p.communicate(timeout=60)
+    finally:
+        stop(p)
+    assert "virtual G1 (g1_29dof, explicit PD)" in err, err
