@@ -184,6 +184,10 @@ def load_policy(robot: RobotConfig, path: Path, config: Path | None) -> OnnxPoli
     policy = OnnxPolicy(path, cfg)
     for name in policy.cfg.joint_names + (policy.cfg.hold.joint_names if policy.cfg.hold else []):
         robot.index_of(name, where=f"policy config {policy.cfg.source}")
+    locked = [j for j in policy.cfg.joint_names if j in robot.locked_joints]
+    if locked:  # the DoF variant: a 29-DoF policy on a 23-DoF G1 would command joints that do not move
+        raise ConfigError(f"policy {policy.cfg.source} drives {locked}, which robot {robot.name} locks "
+                          f"({robot.n - len(robot.locked_joints)} DoF): a policy for another DoF variant of the G1")
     return policy
 
 

@@ -247,3 +247,12 @@ def test_the_virtual_g1_simulates_the_pd_model_the_policy_was_trained_with(tmp_p
     finally:
         stop(p)
     assert "virtual G1 (g1_29dof, explicit PD)" in err, err
+
+
+def test_a_policy_for_another_dof_variant_is_refused_with_the_joints():
+    from gvhc.deploy.wiring import load_policy
+    from gvhc.robot.config import load_robot_config
+
+    with pytest.raises(ConfigError, match=r"drives \['waist_roll_joint', 'waist_pitch_joint', .*which robot g1_23dof "
+                                          r"locks \(23 DoF\): a policy for another DoF variant"):
+        load_policy(load_robot_config("g1_23dof"), POLICY, None)
