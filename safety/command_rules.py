@@ -267,7 +267,8 @@ class QuickCommandCheck:
         the torque clamp moves q (joint limit)."""
         if not self._compared:  # ok() stopped before comparing: every rule runs
             return True, True, True, True
-        rate, vel, torque, limit = self._ok.all(axis=1).tolist()
+        ok = self._ok
+        rate, vel, torque, limit = all_true(ok[0]), all_true(ok[1]), all_true(ok[2]), all_true(ok[3])
         torque_needed = not (rate and vel and torque)
         # the joint-limit clamp runs whenever the torque clamp does (a changed dq can make it move q)
         return not rate, not vel, torque_needed, torque_needed or not limit

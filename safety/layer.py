@@ -142,9 +142,12 @@ class SafetyLayer:
                 extra = self._torque.apply(state, cmd)
                 self._rate.sent(cmd)
                 return decide((bad,) if extra is None else (bad, extra))
-            needed = self._quick_cmd.rules_needed()
-            verdicts = [v for v in (r.apply(state, cmd) for r, use in zip(self._rules, needed) if use)
-                        if v is not None]
+            verdicts = []
+            for rule, use in zip(self._rules, self._quick_cmd.rules_needed()):
+                if use:
+                    v = rule.apply(state, cmd)
+                    if v is not None:
+                        verdicts.append(v)
         for rule in self.model_rules:
             v = rule.check(state, cmd, mode)
             if v is not None:
