@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gvhc.deploy.host_stall import host_stall_ending
 from gvhc.runtime import spatial
 from gvhc.runtime.errors import GvhcError
 
@@ -73,6 +74,7 @@ class Demo:
     opts: DemoOptions
     steps: list[StepLog] = field(default_factory=list)
     n_steps: int = 6
+    host_stall: str | None = None  # the dry run ended safe on a measured host stall: this report
 
     @property
     def out(self) -> Path:
@@ -298,7 +300,13 @@ def deploy_once(d: Demo, scene: Path, reference: Path, pl: Plan, domain: int) ->
         vg = _status(vg_status) or {}
         timing = (f"runtime: {summary.get('overruns')} overruns, {summary.get('skipped_ticks')} ticks skipped, "
                   f"lateness max {_g(summary.get('lateness_us_max'))} us; virtual G1: {vg.get('stalls')} stalls, "
-                  f"{_g(vg.get('stalled_s'))} s stalled")
+                  f"{_g(vg.get('stalled_s'))} s stalled, the host took {_g(vg.get('host_steal_s'))} s of its CPU "
+                  f"(hypervisor steal) meanwhile")
+        stall = host_stall_ending(rc, summary, vg)
+        if stall is not None:  # the robot's watchdog damped, as it must: reported, not retried, not an error
+            d.host_stall = stall
+            d.say(f"    WARNING: {stall}")
+            return
         if rc != 0:
             raise DemoError(f"demo: the runtime failed (exit {rc}: {summary.get('exit_reason', 'see its log')}; "
                             f"{timing}); see {runtime.log}:\n{_tail(runtime.text)}")
@@ -357,7 +365,9 @@ def deployment_result(d: Demo, pl: Plan, scene: Path) -> dict:
                                                     "tick_compute_us_p50", "tick_compute_us_p99")},
             "follow": summary.get("follow", {}), **standing,
             "virtual_g1": {k: vg.get(k) for k in ("ticks", "commands_applied", "dropped_bad_crc",
-                                                  "dropped_mode_machine", "timeouts", "stalls", "stalled_s")}}
+                                                  "dropped_mode_machine", "timeouts", "stalls", "stalled_s",
+                                                  "host_steal_s")},
+            "host_stall": d.host_stall}
 
 
 def upright_while_driven(log, ground_z: float, limits) -> dict:
@@ -457,6 +467,8 @@ def print_summary(d: Demo, s: dict) -> None:
     say(f"  deployment      ticks {h['ticks']}, overruns {h['overruns']}, safety events {h['safety_events']}, "
         f"fell {h['fell']} (in STAND/RUN), remote PASSIVE->STAND->RUN->DAMP "
         f"{'ok' if h['remote_sequence_ok'] else 'NOT SEEN'}")
+    if s["deployment"].get("host_stall"):
+        say(f"  NOT RUN TO ITS END: {s['deployment']['host_stall']}")
     say("  where:")
     for key in ("synthetic_video", "run_dir", "stage_summary", "stage_videos", "reference_video", "deploy_scene",
                 "log", "report", "logs"):
@@ -466,8 +478,12 @@ def print_summary(d: Demo, s: dict) -> None:
 
 
 def verdict(s: dict) -> str:
-    """'' when the deployment did what the demo shows, else what went wrong."""
+    """'' when the deployment did what the demo shows, else what went wrong. A dry run a host stall ended
+    (the watchdog damped; see deploy/host_stall.py) is judged by ``main`` apart: it is not the runtime's
+    failure, and it is not a pass."""
     h = s["headline"]
+    if s["deployment"].get("host_stall"):
+        return ""
     bad = []
     if not h["remote_sequence_ok"]:
         bad.append("the modes did not go PASSIVE -> STAND -> RUN -> DAMP: " + ", ".join(s["deployment"]["modes"]))
@@ -516,6 +532,9 @@ def parse_args(argv: list[str] | None = None) -> DemoOptions:
                        live=a.live)
 
 
+HOST_STALL_EXIT = 3  # every step ran; the dry run was ended safe by a measured host stall (reported)
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         s = run_demo(parse_args(argv))
@@ -526,6 +545,10 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         print(f"\ngvhc demo: FAILED: {bad} (see the report)", file=sys.stderr)
         return 1
+    if s["deployment"].get("host_stall"):
+        print(f"\ngvhc demo: the dry run ended safe on a host stall, not run to its end: "
+              f"{s['deployment']['host_stall']}", file=sys.stderr)
+        return HOST_STALL_EXIT
     return 0
 
 

@@ -52,6 +52,8 @@ from gvhc.bridges.transport import Transport, ZenohTransport
 from gvhc.bridges.unitree_hg import TOPIC_LOWCMD, TOPIC_LOWSTATE, LowCmd_, LowCmdCodec, LowCmdInfo, LowState_, \
     LowStateCodec  # fmt: skip
 from gvhc.runtime.clock import WallClock
+from gvhc.runtime.realtime import host_steal_s
+from gvhc.runtime.status_file import StatusFile
 from gvhc.runtime.errors import BridgeError, ConfigError
 from gvhc.runtime.records import JointCommand
 from gvhc.robot.config import RobotConfig
@@ -345,6 +347,9 @@ class VirtualG1Stats:
     max_lateness_s: float = 0.0
     stalls: int = 0  # times this process fell a whole period behind the wall clock
     stalled_s: float = 0.0
+    # seconds the hypervisor took this process's CPUs away over the run so far (/proc/stat steal; None:
+    # unknown): a stall it covers was the host's, not this process's
+    host_steal_s: float | None = None
     events: list = field(default_factory=list)
 
 
@@ -365,6 +370,7 @@ class VirtualG1:
         self.cmd_timeout_s = cmd_timeout_s
         self.remote = remote or ScriptedRemote([])
         self.status_path = status_path
+        self._status_file = StatusFile(status_path) if status_path is not None else None
         self.gantry = Gantry(robot, gantry if hang else "none", release_after_s)
         self.stats = VirtualG1Stats(gantry=self.gantry.mode, hanging=self.gantry.hanging)
         self._tr = transport
@@ -520,10 +526,8 @@ class VirtualG1:
         st.writers = {rec.identity: asdict(rec) for rec in self._writers.values()}
         g = self.gantry
         st.hanging, st.gantry_release_at_t, st.gantry_released_t = g.hanging, g.release_at, g.released_t
-        if self.status_path is not None:
-            tmp = self.status_path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(asdict(st)))
-            tmp.replace(self.status_path)
+        if self._status_file is not None:  # written by a background thread: the loop never waits on the disk
+            self._status_file.submit(json.dumps(asdict(st)))
 
     def run(self, duration_s: float | None = None, rate_hz: float = 500.0) -> VirtualG1Stats:
         """Serve in real time until duration_s (None: until SIGINT/SIGTERM or stop())."""
@@ -535,6 +539,7 @@ class VirtualG1:
         skipped = 0  # wall-clock periods lost to stalls of this process
         next_status = 0.0
         t = 0.0
+        steal0 = host_steal_s()
         # as in the runtime loop: no cyclic-GC pauses inside a tick (everything per tick is acyclic)
         gc.collect()
         gc.freeze()
@@ -572,14 +577,24 @@ class VirtualG1:
                     skipped += skip
                     st.stalls += 1
                     st.stalled_s += skip * period
+                    steal = host_steal_s()
+                    if steal is not None and steal0 is not None:
+                        st.host_steal_s = steal - steal0
         finally:
             gc.unfreeze()
             gc.enable()
+            steal = host_steal_s()
+            if steal is not None and steal0 is not None:
+                st.host_steal_s = steal - steal0
             self.write_status()
+            if self._status_file is not None:
+                self._status_file.close()  # the last status is on disk when run() returns
             self._report.flush(t, force=True)
         return st
 
     def close(self) -> None:
+        if self._status_file is not None:
+            self._status_file.close()
         self._tr.close()
 
 

@@ -212,3 +212,24 @@ def problem_line(rep: RealtimeReport) -> str | None:
     if not rep.problems:
         return None
     return f"real-time: {'; '.join(rep.problems)}: running with {rep.line()}; {GRANT_HINT}"
+
+
+def host_steal_s(cpus: set[int] | None = None) -> float | None:
+    """Seconds the hypervisor ran something else while this VM's CPUs ``cpus`` (default: this process's
+    affinity) wanted to run: /proc/stat's steal column (10 ms resolution), summed. None where the kernel has
+    no such figure. A stall of a real-time process that this grows by over the same time was the host's."""
+    cpus = os.sched_getaffinity(0) if cpus is None else cpus
+    try:
+        with open("/proc/stat") as f:
+            lines = f.readlines()
+    except OSError:
+        return None
+    ticks = 0
+    for line in lines:
+        head, _, rest = line.partition(" ")
+        if head.startswith("cpu") and head[3:].isdigit() and int(head[3:]) in cpus:
+            fields = rest.split()
+            if len(fields) < 8:
+                return None
+            ticks += int(fields[7])
+    return ticks / os.sysconf("SC_CLK_TCK")

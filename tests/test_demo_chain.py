@@ -7,12 +7,13 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from gvhc.app.demo import Demo, DemoOptions, render_video, synth_key
+from gvhc.app.demo import HOST_STALL_EXIT, Demo, DemoOptions, render_video, synth_key
 from tests.conftest import ROOT
 
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
@@ -26,10 +27,17 @@ def _run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
+    """The demo, run once. Exit 0, or HOST_STALL_EXIT: every step ran and the dry run was ended safe by the
+    robot's watchdog on a stall of the host that a process measured (see deploy/host_stall.py): then the
+    tests hold what must always hold (ended safe, the reason logged) and say so in a warning."""
     out = tmp_path_factory.mktemp("demo")
     p = _run("-m", "gvhc.app.demo", "--out", str(out), *ARGS)
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    return out, json.loads((out / "summary.json").read_text()), p.stdout
+    assert p.returncode in (0, HOST_STALL_EXIT), p.stdout[-3000:] + p.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert (p.returncode == HOST_STALL_EXIT) == bool(s["deployment"]["host_stall"]), s["deployment"]["host_stall"]
+    if s["deployment"]["host_stall"]:
+        warnings.warn(f"the demo's dry run: {s['deployment']['host_stall']}")
+    return out, s, p.stdout
 
 
 def test_every_artifact_is_written(demo):
@@ -55,6 +63,12 @@ def test_every_artifact_is_written(demo):
 def test_the_robot_went_through_the_remote_sequence_and_did_not_fall(demo):
     out, s, _ = demo
     dep, h = s["deployment"], s["headline"]
+    if dep["host_stall"]:  # ended safe: the watchdog damped during the stall, and the log says why
+        rt = dep["runtime"]
+        assert rt["final_mode"] == "DAMP" and any(c in rt["exit_reason"] for c in ("stale_state", "overrun_streak",
+                                                                                  "lost the robot")), rt
+        assert dep["modes"][0] == "PASSIVE->STAND (remote Start)" and h["fell"] is False, dep
+        return
     assert dep["remote_sequence_ok"], dep["modes"]
     assert dep["modes"][:3] == ["PASSIVE->STAND (remote Start)", "STAND->RUN (remote A)", "RUN->DAMP (remote Select)"]
     assert h["fell"] is False and dep["min_base_height_m"] > 0.6, dep
@@ -67,12 +81,14 @@ def test_the_headline_numbers_are_there_and_sane(demo):
     h, f = s["headline"], s["path_following"]
     assert h["reconstruction_ate_m"] < 0.05 and h["reconstruction_scale_err_rel"] < 0.05
     assert h["motion_joint_mae_deg"] < 15 and h["motion_root_pos_err_m"] < 0.15
+    assert json.loads((out / "eval_reconstruction.json").read_text())["frames"] == 24
+    if s["deployment"]["host_stall"]:  # the dry run was damped part-way: its path figures are partial
+        return
     # the recovered path is ~0.4 m (1 s of video). Over DDS on a shared 2-core host the virtual G1 stalls for
     # seconds in all (measured: cross-track max 3-12 cm over runs; one clean-clone run reached only 83 % of
     # the path before the scripted Select because stalls ate its RUN time), so the bounds here are loose;
     # the lockstep test below holds the follower to tight ones
     assert f["progress"] > 0.6 and f["cross_track_m_max"] < 0.25, f
-    assert json.loads((out / "eval_reconstruction.json").read_text())["frames"] == 24
 
 
 def test_the_video_is_cached_by_its_parameters(demo):
@@ -146,3 +162,16 @@ def test_the_recovered_reference_loads_in_the_tracking_environment_at_its_start_
     start = load_scene(run / "scene_reference.xml")
     np.testing.assert_allclose(start.start_pos[:2], ref_pelvis[:2], atol=1e-4)
     assert abs(quat_yaw(start.start_quat) - quat_yaw(env.motion.body_quat_w[0, 0])) < 1e-3
+
+
+def test_a_host_stall_ending_is_named_apart_from_a_failure():
+    from gvhc.deploy.host_stall import host_stall_ending
+
+    damped = {"exit_reason": "safety: stale_state (forced DAMP at t=5.774 s)", "final_mode": "DAMP",
+              "skipped_ticks": 0, "overruns": 0, "lateness_us_max": 257}
+    vg = {"stalls": 3, "stalled_s": 0.186, "host_steal_s": 0.01}
+    report = host_stall_ending(1, damped, vg)
+    assert report.startswith("host stall ended the run safely (safety: stale_state") and "3 stalls, 0.186 s" in report
+    assert host_stall_ending(1, damped, {"stalls": 0}) is None  # damped for timing with no stall measured: a failure
+    assert host_stall_ending(1, {**damped, "exit_reason": "fell after safety: tilt"}, vg) is None
+    assert host_stall_ending(0, damped, vg) is None

@@ -102,15 +102,7 @@ def stop(p: subprocess.Popen) -> tuple[str, str]:
         return p.communicate()
 
 
-TIMING_CODES = ("stale_state", "overrun_streak")
-
-
-def timing_report(summary: dict, vg: dict) -> str:
-    """Both processes' timing figures, for a test that reports a host stall instead of retrying."""
-    return (f"runtime: {summary.get('overruns')} overruns, {summary.get('skipped_ticks')} skipped ticks "
-            f"(at most {summary.get('max_skipped_in_one_overrun')} in one), lateness max "
-            f"{summary.get('lateness_us_max')} us; virtual G1: {vg.get('stalls')} stalls, {vg.get('stalled_s')} s "
-            f"stalled, max lateness {vg.get('max_lateness_s')} s")
+from gvhc.deploy.host_stall import TIMING_CODES, timing_report  # noqa: E402  (the project's one home)
 
 
 def ended_safe_on_a_measured_stall(rc: int, summary: dict, vg: dict) -> str:
