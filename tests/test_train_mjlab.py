@@ -18,7 +18,8 @@ FAILED = ROOT / ".venv-mjlab.failed"  # written by the Makefile when scripts/set
 
 
 def _mjlab_or_skip() -> None:
-    if not VENV_PYTHON.is_file():
+    # the Makefile's stamp, not the interpreter: a venv whose install failed half-way has a python too
+    if not (VENV_PYTHON.parents[1] / ".setup-done").is_file():
         why = FAILED.read_text().strip() if FAILED.is_file() else "not built (run make setup-mjlab)"
         pytest.skip(f"the mjlab venv could not be built: {why}")
 
