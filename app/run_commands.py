@@ -181,11 +181,9 @@ def _sim_pd_model(a: argparse.Namespace) -> str:
         return a.pd_model
     if a.policy is None:
         return "explicit"
-    from gvhc.deploy.wiring import policy_files
-    from gvhc.runtime.onnx_policy import read_metadata
-    from gvhc.runtime.policy_contract import pd_model_of
+    from gvhc.deploy.wiring import trained_pd_model
 
-    return pd_model_of(read_metadata(policy_files(a.policy, None)[0]))
+    return trained_pd_model(a.policy)
 
 
 def add_run_parsers(sub) -> None:

@@ -151,17 +151,20 @@ def resolved(opts: RunOptions) -> RunOptions:
     a replay of it see (the same for gvhc run, a test and gvhc check)."""
     pd_model = opts.pd_model
     if pd_model is None:
-        pd_model = "explicit"
-        onnx = policy_files(opts.policy, None)[0] if opts.policy is not None else None
-        if onnx is not None and opts.bridge == "mujoco" and onnx.is_file():
-            from gvhc.runtime.onnx_policy import read_metadata
-
-            from gvhc.runtime.policy_contract import pd_model_of
-
-            pd_model = pd_model_of(read_metadata(onnx))
+        pd_model = trained_pd_model(opts.policy) if opts.policy is not None and opts.bridge == "mujoco" else "explicit"
     schedule = opts.schedule if opts.schedule is not None else ("stand@0,run@2" if opts.policy else "stand@0")
     status = opts.status if opts.status is not None else sys.stderr.isatty()
     return dataclasses.replace(opts, pd_model=pd_model, schedule=schedule, status=status)
+
+
+def trained_pd_model(policy: Path) -> str:
+    """The simulator PD a policy (ONNX or export directory) was trained with: its metadata's, mjlab's
+    implicit, else explicit (also for a path that is not there: loading it names that error)."""
+    from gvhc.runtime.onnx_policy import read_metadata
+    from gvhc.runtime.policy_contract import pd_model_of
+
+    onnx = policy_files(policy, None)[0]
+    return pd_model_of(read_metadata(onnx)) if onnx.is_file() else "explicit"
 
 
 def policy_files(path: Path, config: Path | None) -> tuple[Path, Path | None]:

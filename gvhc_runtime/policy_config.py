@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.config_files import format_validation_error, load_yaml
+from gvhc.runtime.unitree_rl_lab_deploy import SOURCE_SUFFIX as DEPLOY_SOURCE_SUFFIX
 from gvhc.runtime.unitree_rl_lab_deploy import deploy_policy_config, is_deploy_yaml
 
 METADATA_KEY = "gvhc_policy_config"
@@ -219,7 +220,7 @@ def load_policy_config(path: str | Path, sdk_joint_names: list[str] | None = Non
     if is_deploy_yaml(data):
         if sdk_joint_names is None:
             raise ConfigError(f"{p}: a unitree_rl_lab deploy.yaml names joints by motor slot; the robot is needed")
-        return policy_config_from_data(deploy_policy_config(p, data, sdk_joint_names), f"{p} (unitree_rl_lab deploy.yaml)")
+        return policy_config_from_data(deploy_policy_config(p, data, sdk_joint_names), f"{p}{DEPLOY_SOURCE_SUFFIX}")
     return policy_config_from_data(data, str(p))
 
 

@@ -16,6 +16,7 @@ from gvhc.runtime.mjlab_metadata import MJLAB_ORIGINS, MJLAB_PD_MODEL, is_mjlab_
 from gvhc.runtime.observations import term_dims
 from gvhc.runtime.policy_config import METADATA_KEY, PolicyConfig
 from gvhc.runtime.unitree_rl_lab_deploy import DEPLOY_ORIGINS
+from gvhc.runtime.unitree_rl_lab_deploy import SOURCE_SUFFIX as DEPLOY_SOURCE_SUFFIX
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,7 @@ def _joined(origins: list[str]) -> str:
 
 def origins_of(cfg: PolicyConfig, config_path: Path | None, metadata: dict[str, str]) -> dict[str, str]:
     """Top-level field -> where its value came from."""
-    if config_path is not None and cfg.source and cfg.source.endswith("(unitree_rl_lab deploy.yaml)"):
+    if config_path is not None and (cfg.source or "").endswith(DEPLOY_SOURCE_SUFFIX):
         out = {**{f: "default" for f in PolicyConfig.model_fields}, **DEPLOY_ORIGINS}
         out["pd_model"] = "default (explicit: deploy.yaml does not say)"
         return out

@@ -21,6 +21,7 @@ from pathlib import Path
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.foreign_terms import SAME_MEANING, refuse_unmeasured
 
+SOURCE_SUFFIX = " (unitree_rl_lab deploy.yaml)"  # ends a config's ``source``: where its values came from
 KEYS = ("joint_ids_map", "step_dt", "stiffness", "damping", "default_joint_pos", "actions", "observations")
 DEPLOY_ORIGINS = {
     "name": "the deploy.yaml's folder",

@@ -63,7 +63,9 @@ def cmd_check(a: argparse.Namespace) -> int:
     _validate(a)
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     with_scene = a.scene is not None
-    pd_model = _trained_pd_model(a.policy)
+    from gvhc.deploy.wiring import trained_pd_model
+
+    pd_model = trained_pd_model(a.policy)
     factors = select_factors([s.strip() for s in a.factors.split(",") if s.strip()] if a.factors else None, with_scene,
                              pd_model)
     hf = None
@@ -94,16 +96,6 @@ def cmd_check(a: argparse.Namespace) -> int:
         print(f"  {i + 1}. {r['words']}{gap}")
     print(f"report: {hpath}  {jpath}")
     return 0 if passed else 1
-
-
-def _trained_pd_model(policy: Path) -> str:
-    """The simulator PD the policy was trained with, as gvhc run takes it (its metadata; explicit else)."""
-    from gvhc.deploy.wiring import policy_files
-    from gvhc.runtime.onnx_policy import read_metadata
-    from gvhc.runtime.policy_contract import pd_model_of
-
-    onnx = policy_files(policy, None)[0]
-    return pd_model_of(read_metadata(onnx)) if onnx.is_file() else "explicit"
 
 
 def _preflight(spec) -> None:

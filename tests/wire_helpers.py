@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 from gvhc.bridges.transport import cyclone_config
+from gvhc.deploy.host_stall import TIMING_CODES, timing_report
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
@@ -100,9 +101,6 @@ def stop(p: subprocess.Popen) -> tuple[str, str]:
     except subprocess.TimeoutExpired:
         p.kill()
         return p.communicate()
-
-
-from gvhc.deploy.host_stall import TIMING_CODES, timing_report  # noqa: E402  (the project's one home)
 
 
 def ended_safe_on_a_measured_stall(rc: int, summary: dict, vg: dict) -> str:
