@@ -24,7 +24,7 @@ from gvhc.runtime.contracts import Bridge, Operator, SimBridge, TickLog
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.loop import Runtime
 from gvhc.runtime.onnx_policy import OnnxPolicy
-from gvhc.runtime.policy_config import PRIVILEGED_TERMS, PolicyConfig, load_policy_config
+from gvhc.runtime.policy_config import PRIVILEGED_TERMS, VELOCITY_TERMS, PolicyConfig, load_policy_config
 from gvhc.runtime.records import Mode
 from gvhc.robot.config import RobotConfig, load_robot_config
 
@@ -101,6 +101,21 @@ def check_command_range(cmd: tuple[float, float, float], policy: PolicyConfig) -
         if not a <= v <= b:
             raise ConfigError(f"--command {name}={v:g}: outside the policy's range {name} [{a:g}, {b:g}] "
                               f"({policy.source})")
+
+
+def check_policy_rate(policy: PolicyConfig, tick_dt: float, *, state_rate_hz: float | None = None,
+                      peer: str = "") -> None:
+    """The policy's period against the run's, before anything is opened: a policy step is a whole number of
+    ticks, and (on a wire) no faster than the states the robot sends. The refusal names both rates."""
+    hz, tick_hz = 1.0 / policy.policy_dt, 1.0 / tick_dt
+    ratio = policy.policy_dt / tick_dt
+    if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-6:
+        raise ConfigError(f"policy {policy.source}: runs at {hz:g} Hz (policy_dt {policy.policy_dt:g} s), the runtime "
+                          f"ticks at {tick_hz:g} Hz (--rate): a policy step must be a whole number of ticks, not "
+                          f"{ratio:.4g}; give a --rate that is a multiple of {hz:g}")
+    if state_rate_hz is not None and hz > state_rate_hz * (1.0 + 1e-9):
+        raise ConfigError(f"policy {policy.source}: runs at {hz:g} Hz, faster than the {state_rate_hz:g} Hz states "
+                          f"{peer or 'the robot'} sends: it would act on states it has already seen")
 
 
 @dataclass(frozen=True, slots=True)
@@ -271,7 +286,7 @@ def _make_follower(opts: RunOptions, robot: RobotConfig, bridge, policy: OnnxPol
         raise ConfigError("--follow steers a velocity-command policy: give --policy")
     if any(opts.command):
         raise ConfigError("--follow and --command both set the velocity command: give one of them")
-    if not any(term.name == "velocity_command" for term in policy.cfg.observations):
+    if not any(term.name in VELOCITY_TERMS for term in policy.cfg.observations):
         raise ConfigError(f"--follow: policy {policy.path} reads no velocity_command (it cannot be steered)")
     if opts.bridge in ("dds", "zenoh") and not (opts.wire and opts.wire.sim_ground_truth):
         raise ConfigError(f"--follow needs the base position: with --bridge {opts.bridge} add --sim-ground-truth "
@@ -311,6 +326,9 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
     if opts.operator == "schedule":
         check_schedule(schedule)
     policy = load_policy(robot, opts.policy, opts.policy_config) if opts.policy else None
+    if policy is not None:
+        check_policy_rate(policy.cfg, opts.tick_dt, state_rate_hz=peer.state_rate_hz if peer else None,
+                          peer=f"peer {peer.name}" if peer else "")
     if opts.sim_privileged and opts.bridge != "mujoco":
         raise ConfigError(f"--sim-privileged: only the in-process simulator has ground truth (--bridge {opts.bridge} "
                           f"is a robot, real or virtual, behind the wire)")

@@ -31,6 +31,26 @@ def gait_phase(t: float, period: float) -> np.ndarray:
     return np.array([np.sin(a), np.cos(a)])
 
 
+FOOT_PHASE_START = (0.0, math.pi)  # (left, right) when the feet start stepping
+FOOT_PHASE_STILL = math.pi  # both feet while the command is still
+STILL_BELOW = 0.01  # a command is still when |(vx, vy)| and |wz| are both below this
+
+
+def advance_foot_phase(phase: np.ndarray, still: bool, command: np.ndarray, step: float) -> bool:
+    """One policy step of the two feet's gait clocks (holosoma's), ``phase`` (2,) [rad] in place: advanced by
+    ``step`` and wrapped into [-pi, pi); held at pi for both feet while the command is still; restarted at
+    FOOT_PHASE_START on the first step that moves again. Returns whether the command is still."""
+    phase += step
+    np.fmod(phase + math.pi, 2.0 * math.pi, out=phase)
+    phase -= math.pi
+    if math.hypot(command[0], command[1]) < STILL_BELOW and abs(command[2]) < STILL_BELOW:
+        phase[:] = FOOT_PHASE_STILL
+        return True
+    if still:
+        phase[:] = FOOT_PHASE_START
+    return False
+
+
 @dataclass(slots=True)
 class ObsContext:
     """Inputs to the observation that are not robot state.
@@ -66,9 +86,11 @@ def term_dims(cfg: PolicyConfig, n_joints: int) -> dict[str, int]:
     """The dimension of every observation term the runtime knows, for a policy over ``n_joints`` joints:
     the one registry of terms. The runtime builds them one tick at a time (ObservationBuilder); training
     computes them batched and lays them out with :func:`assemble`."""
-    return {"base_ang_vel": 3, "projected_gravity": 3, "velocity_command": 3, "joint_pos_rel": n_joints,
-            "joint_vel": n_joints, "last_action": cfg.n_action, "gait_phase": 2, "motion_joint_pos": n_joints,
-            "motion_joint_vel": n_joints, "motion_anchor_ori_b": 6, "base_lin_vel": 3}
+    return {"base_ang_vel": 3, "projected_gravity": 3, "velocity_command": 3, "velocity_command_lin": 2,
+            "velocity_command_yaw": 1, "joint_pos_rel": n_joints, "joint_vel": n_joints,
+            "last_action": cfg.n_action, "gait_phase": 2, "foot_phase_sin": 2, "foot_phase_cos": 2,
+            "motion_joint_pos": n_joints, "motion_joint_vel": n_joints, "motion_anchor_ori_b": 6,
+            "base_lin_vel": 3}
 
 
 def assemble(cfg: PolicyConfig, terms: dict[str, np.ndarray], n_joints: int) -> np.ndarray:
@@ -122,6 +144,10 @@ class ObservationBuilder:
             self._terms.append(_Term(t, dim, scale, self._raw[at : at + dim], np.zeros((t.history, dim))))
             at += dim
         self._no_history = all(t.cfg.history == 1 for t in self._terms)  # then raw is laid out as the output
+        feet = next((t for t in cfg.observations if t.name in ("foot_phase_sin", "foot_phase_cos")), None)
+        self._foot_step = 2.0 * math.pi * cfg.policy_dt / feet.period if feet and feet.period else None
+        self._foot_phase = np.array(FOOT_PHASE_START)
+        self._foot_still = False
         self.dim = sum(t.dim * t.cfg.history for t in self._terms)
         self._out = np.zeros(self.dim, dtype=np.float32)
 
@@ -134,6 +160,8 @@ class ObservationBuilder:
         for t in self._terms:
             t.history[:] = 0.0
             t.filled = False
+        self._foot_phase[:] = FOOT_PHASE_START
+        self._foot_still = False
 
     def _compute(self, t: _Term, state: RobotState, ctx: ObsContext) -> None:
         name, v = t.cfg.name, t.buf
@@ -149,6 +177,14 @@ class ObservationBuilder:
             v[:] = state.base_lin_vel_b
         elif name == "velocity_command":
             v[:] = ctx.command
+        elif name == "velocity_command_lin":
+            v[0], v[1] = ctx.command[0], ctx.command[1]
+        elif name == "velocity_command_yaw":
+            v[0] = ctx.command[2]
+        elif name == "foot_phase_sin":
+            np.sin(self._foot_phase, out=v)
+        elif name == "foot_phase_cos":
+            np.cos(self._foot_phase, out=v)
         elif name == "joint_pos_rel":
             np.take(state.q, self._ids, out=v)
             v -= self._default
@@ -171,7 +207,10 @@ class ObservationBuilder:
             v[0], v[1] = math.sin(a), math.cos(a)
 
     def build(self, state: RobotState, ctx: ObsContext) -> np.ndarray:
-        """The (dim,) float32 observation; the returned array is reused by the next call."""
+        """The (dim,) float32 observation of one policy step (the feet's clocks advance once per call); the
+        returned array is reused by the next call."""
+        if self._foot_step is not None:
+            self._foot_still = advance_foot_phase(self._foot_phase, self._foot_still, ctx.command, self._foot_step)
         for t in self._terms:
             self._compute(t, state, ctx)
         raw, out = self._raw, self._out
@@ -188,10 +227,10 @@ class ObservationBuilder:
                 out[i : i + t.dim] = v
                 i += t.dim
                 continue
-            if not t.filled:
+            if not t.filled and t.cfg.history_start == "first":
                 h[:] = v  # a fresh history starts full of the first value (Isaac Lab's circular buffer)
                 t.filled = True
-            else:
+            else:  # zeros before the first value (holosoma's), then oldest out
                 h[:-1] = h[1:]
                 h[-1] = v
             n = h.size

@@ -13,6 +13,7 @@ import numpy as np
 import onnxruntime as ort
 
 from gvhc.runtime.errors import PolicyError
+from gvhc.runtime.holosoma_metadata import holosoma_policy_config, is_holosoma_metadata
 from gvhc.runtime.mjlab_metadata import is_mjlab_metadata, mjlab_policy_config
 from gvhc.runtime.policy_config import (METADATA_KEY, MotionConfig, OnnxIO, PolicyConfig, policy_config_from_data,
                                         policy_config_from_metadata)
@@ -63,8 +64,10 @@ def reference_length(sess: ort.InferenceSession, obs_input: str, time_step_input
 
 
 def _config_from_metadata(path: Path, sess: ort.InferenceSession) -> PolicyConfig:
-    """The config the ONNX carries: the project's own entry, or mjlab's exporter keys."""
+    """The config the ONNX carries: the project's own entry, mjlab's exporter keys or holosoma's."""
     meta = dict(sess.get_modelmeta().custom_metadata_map)
+    if METADATA_KEY not in meta and is_holosoma_metadata(meta):
+        return policy_config_from_data(holosoma_policy_config(path, meta), f"{path}[holosoma metadata]")
     if METADATA_KEY in meta or not is_mjlab_metadata(meta):
         return policy_config_from_metadata(path, meta)
     n_frames = None

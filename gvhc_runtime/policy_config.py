@@ -23,10 +23,15 @@ ObsTermName = Literal[
     "base_ang_vel",  # IMU gyro, body frame [rad/s] (3)
     "projected_gravity",  # gravity unit vector in the pelvis frame (3)
     "velocity_command",  # (vx, vy, wz) command [m/s, m/s, rad/s] (3)
+    "velocity_command_lin",  # (vx, vy) of the command [m/s] (2)
+    "velocity_command_yaw",  # wz of the command [rad/s] (1)
     "joint_pos_rel",  # q - default for the policy's joints [rad] (n_policy)
     "joint_vel",  # dq for the policy's joints [rad/s] (n_policy)
     "last_action",  # previous raw policy output (n_action)
     "gait_phase",  # (sin, cos) of 2 pi (t mod period) / period (2)
+    "foot_phase_sin",  # sin of the two feet's gait clocks (left, right), half a period apart; both held at
+                       # pi while the command is still, restarted at (0, pi) when it moves (holosoma's) (2)
+    "foot_phase_cos",  # cos of the same clocks (2)
     "motion_joint_pos",  # the reference's joint positions at this step's frame, absolute [rad] (n_policy)
     "motion_joint_vel",  # the reference's joint velocities at this step's frame [rad/s] (n_policy)
     "motion_anchor_ori_b",  # reference anchor orientation in the robot anchor's frame, R[:, :2] row-major (6)
@@ -34,6 +39,8 @@ ObsTermName = Literal[
 ]
 
 MOTION_TERMS = ("motion_joint_pos", "motion_joint_vel", "motion_anchor_ori_b")
+VELOCITY_TERMS = ("velocity_command", "velocity_command_lin", "velocity_command_yaw")  # what --follow steers
+PHASE_TERMS = ("gait_phase", "foot_phase_sin", "foot_phase_cos")  # a clock of a period [s]
 PRIVILEGED_TERMS = ("base_lin_vel",)  # a G1 cannot measure them: simulation with --sim-privileged only
 
 
@@ -42,13 +49,17 @@ class _Strict(BaseModel):
 
 
 class ObsTerm(_Strict):
-    """One observation term. Processing order (Isaac Lab's): compute, clip, scale, then history."""
+    """One observation term. Processing order (Isaac Lab's): compute, clip, scale, then history.
+
+    history_start: what a fresh history holds before it has ``history`` values: its first value repeated
+    (Isaac Lab's circular buffer) or zeros (holosoma's)."""
 
     name: ObsTermName
     scale: float | list[float] = 1.0
     clip: Annotated[float, Field(gt=0)] | tuple[float, float] | None = None  # +-c, or [lo, hi]
     history: Annotated[int, Field(ge=1)] = 1
-    period: Annotated[float, Field(gt=0)] | None = None  # gait_phase only [s]
+    period: Annotated[float, Field(gt=0)] | None = None  # the phase terms only [s]
+    history_start: Literal["first", "zeros"] = "first"
 
     @property
     def bounds(self) -> tuple[float, float] | None:
@@ -61,10 +72,10 @@ class ObsTerm(_Strict):
     def _period(self) -> ObsTerm:
         if isinstance(self.clip, tuple) and not self.clip[0] < self.clip[1]:
             raise ValueError(f"{self.name}: clip [lo, hi] = {list(self.clip)} needs lo < hi")
-        if self.name == "gait_phase" and self.period is None:
-            raise ValueError("gait_phase needs a period [s]")
-        if self.name != "gait_phase" and self.period is not None:
-            raise ValueError(f"{self.name}: period applies to gait_phase only")
+        if self.name in PHASE_TERMS and self.period is None:
+            raise ValueError(f"{self.name} needs a period [s]")
+        if self.name not in PHASE_TERMS and self.period is not None:
+            raise ValueError(f"{self.name}: period applies to {', '.join(PHASE_TERMS)} only")
         return self
 
 
@@ -188,6 +199,9 @@ class PolicyConfig(_Strict):
             raise ValueError("command.max, .min, .default and .max_rate: expected 3 values (vx, vy, wz)")
         if any(lo > hi for lo, hi in zip(self.command.lo, self.command.max)) or min(self.command.max_rate) <= 0:
             raise ValueError(f"command: min {self.command.lo} above max {self.command.max}, or max_rate <= 0")
+        feet = {t.period for t in self.observations if t.name in ("foot_phase_sin", "foot_phase_cos")}
+        if len(feet) > 1:
+            raise ValueError(f"foot_phase_sin and foot_phase_cos read one clock: periods {sorted(feet)} differ")
         for t in self.observations:
             if t.name in MOTION_TERMS and self.motion is None:
                 raise ValueError(f"observation {t.name}: needs a reference motion (set motion: in the config)")
@@ -228,7 +242,8 @@ def policy_config_from_metadata(onnx_path: str | Path, metadata: dict[str, str])
     if METADATA_KEY not in metadata:
         raise ConfigError(
             f"{onnx_path}: no policy config given, and the ONNX metadata has neither a {METADATA_KEY!r} entry "
-            f"nor mjlab's keys (joint_names, joint_stiffness, observation_names, ...); pass --policy-config C.yaml"
+            f"nor mjlab's keys (joint_names, joint_stiffness, observation_names, ...) nor holosoma's (dof_names, kp, "
+            f"kd, experiment_config); pass --policy-config C.yaml"
         )
     try:
         data = json.loads(metadata[METADATA_KEY])

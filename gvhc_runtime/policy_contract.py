@@ -2,7 +2,8 @@
 and `gvhc policy diff` compares.
 
 Origins: a YAML file or the project's own metadata entry name the field they set (fields they leave out
-are "default"); an mjlab ONNX names the exporter's metadata key, or the mjlab task setting it assumes.
+are "default"); an mjlab ONNX names the exporter's metadata key, or the mjlab task setting it assumes; a
+holosoma ONNX names its metadata key and the path inside its experiment_config.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gvhc.runtime.holosoma_metadata import HOLOSOMA_ORIGINS, is_holosoma_metadata
 from gvhc.runtime.mjlab_metadata import MJLAB_ORIGINS, MJLAB_PD_MODEL, is_mjlab_metadata
 from gvhc.runtime.observations import term_dims
 from gvhc.runtime.policy_config import METADATA_KEY, PolicyConfig
@@ -53,6 +55,8 @@ def origins_of(cfg: PolicyConfig, config_path: Path | None, metadata: dict[str, 
         src = f"{config_path}"
     elif METADATA_KEY in metadata:
         src = f"ONNX metadata {METADATA_KEY!r}"
+    elif is_holosoma_metadata(metadata):
+        return dict(HOLOSOMA_ORIGINS)
     elif is_mjlab_metadata(metadata):
         return dict(MJLAB_ORIGINS)
     else:
@@ -94,7 +98,8 @@ def contract(cfg: PolicyConfig, n_obs: int | None, metadata: dict[str, str], ori
     for k, t in enumerate(cfg.observations):
         width = dims[t.name] * t.history
         b = t.bounds
-        extra = "".join([f"  clip [{b[0]:g}, {b[1]:g}]" if b else "", f"  history {t.history} (oldest first)"
+        start = ", zeros before the first" if t.history_start == "zeros" else ""
+        extra = "".join([f"  clip [{b[0]:g}, {b[1]:g}]" if b else "", f"  history {t.history} (oldest first{start})"
                          if t.history > 1 else "", f"  period {t.period:g} s" if t.period else ""])
         sc = t.scale if not isinstance(t.scale, list) else f"{len(t.scale)} values"
         lines.append(ContractLine(f"obs[{k}] {t.name}", f"[{at}:{at + width}] dim {dims[t.name]}  scale {_fmt(sc)}{extra}",

@@ -1,0 +1,123 @@
+"""A holosoma-format locomotion ONNX for tests: a small torch MLP exported here on CPU, with metadata in the
+format holosoma's exporter writes (every value JSON text: dof_names, kp, kd, command_ranges,
+experiment_config; see gvhc/runtime/holosoma_metadata.py for the files it was read from). The numbers are
+this project's own (the G1 config's pose and gains), not holosoma's; no holosoma file is used."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+
+# this fixture's observation terms (name -> (func, scale, dim)); holosoma concatenates them sorted by name
+LOCO_TERMS = {
+    "base_ang_vel": ("base_ang_vel", 0.3, 3),
+    "projected_gravity": ("projected_gravity", 1.0, 3),
+    "command_lin_vel": ("command_lin_vel", 1.0, 2),
+    "command_ang_vel": ("command_ang_vel", 1.0, 1),
+    "dof_pos": ("dof_pos", 1.0, 29),
+    "dof_vel": ("dof_vel", 0.06, 29),
+    "actions": ("actions", 1.0, 29),
+    "sin_phase": ("sin_phase", 1.0, 2),
+    "cos_phase": ("cos_phase", 1.0, 2),
+}
+TERM_MODULE = "holosoma.managers.observation.terms.locomotion"
+GAIT_PERIOD = 0.8
+ACTION_SCALE = 0.3
+
+
+def experiment_config(robot, *, terms=LOCO_TERMS, history: int = 1, fps: int = 200, decimation: int = 4,
+                      clip_observations: float = 50.0) -> dict:
+    """The parts of holosoma's ExperimentConfig (as to_serializable_dict writes it) the reader takes."""
+    kp, kd = robot.gain_arrays("stand")
+    names = list(robot.joint_names)
+    return {
+        "robot": {
+            "dof_names": names,
+            "init_state": {"default_joint_angles": {j: float(q) for j, q in zip(names, robot.q_default)}},
+            "control": {"control_type": "P", "stiffness": {j: float(k) for j, k in zip(names, kp)},
+                        "damping": {j: float(d) for j, d in zip(names, kd)}, "action_scale": ACTION_SCALE,
+                        "action_clip_value": 20.0, "clip_actions": True, "clip_torques": True,
+                        "action_scales_by_effort_limit_over_p_gain": False},
+            "dof_effort_limit_list": robot.effort_limit.tolist(),
+            "asset": {"robot_type": "g1_29dof"},
+        },
+        "simulator": {"config": {"sim": {"fps": fps, "control_decimation": decimation, "substeps": 1}}},
+        "observation": {
+            "groups": {"actor_obs": {"concatenate": True, "enable_noise": False, "history_length": history,
+                                     "terms": {name: {"func": f"{TERM_MODULE}:{func}", "params": {}, "scale": scale,
+                                                      "noise": 0.0, "clip": None}
+                                               for name, (func, scale, _) in terms.items()}}},
+            "clip_observations": clip_observations,
+        },
+        "action": {"terms": {"joint_control": {
+            "func": "holosoma.managers.action.terms.joint_control:JointPositionActionTerm", "params": {},
+            "scale": 1.0, "clip": None}}},
+        "command": {"setup_terms": {"locomotion_gait": {
+            "func": "holosoma.managers.command.terms.locomotion:LocomotionGait",
+            "params": {"gait_period": GAIT_PERIOD, "gait_period_randomization_width": 0.0}}}},
+    }
+
+
+def obs_width(terms=LOCO_TERMS, history: int = 1) -> int:
+    return sum(dim for _, _, dim in terms.values()) * history
+
+
+class _Actor(torch.nn.Module):
+    def __init__(self, n_obs: int, n_act: int, weight: float, seed: int) -> None:
+        super().__init__()
+        g = torch.Generator().manual_seed(seed)
+        self.net = torch.nn.Sequential(torch.nn.Linear(n_obs, 32), torch.nn.ELU(), torch.nn.Linear(32, n_act))
+        with torch.no_grad():
+            for p in self.net.parameters():
+                p.copy_(torch.randn(p.shape, generator=g) * weight)
+
+    def forward(self, actor_obs: torch.Tensor) -> torch.Tensor:
+        return self.net(actor_obs)
+
+
+def write_holosoma_onnx(path: Path, robot, *, weight: float = 0.0, seed: int = 0, history: int = 1,
+                        meta_overrides: dict | None = None, drop: tuple[str, ...] = (), **ec_kw) -> Path:
+    """path: an ONNX (input actor_obs (1, n), output action (1, 29)) with holosoma's metadata.
+
+    weight: the MLP's parameters are N(0, 1) * weight (0: the policy outputs zeros, holding the default pose).
+    meta_overrides: metadata key -> raw text replacing the JSON value; drop: keys left out."""
+    terms = ec_kw.pop("terms", LOCO_TERMS)
+    n_obs = obs_width(terms, history)
+    actor = _Actor(n_obs, robot.n, weight, seed).eval()
+    with warnings.catch_warnings():  # the TorchScript exporter, as holosoma's own export uses it (dynamo=False)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(actor, (torch.zeros(1, n_obs),), str(path), input_names=["actor_obs"],
+                          output_names=["action"], opset_version=17, dynamo=False)
+    kp, kd = robot.gain_arrays("stand")
+    meta = {
+        "dof_names": list(robot.joint_names),
+        "kp": kp.tolist(),
+        "kd": kd.tolist(),
+        "command_ranges": {"lin_vel_x": [-0.6, 0.9], "lin_vel_y": [-0.4, 0.4], "ang_vel_yaw": [-0.7, 0.7],
+                           "heading": [-3.14, 3.14]},
+        "robot_urdf_path": "g1_29dof.urdf",
+        "experiment_config": experiment_config(robot, terms=terms, history=history, **ec_kw),
+        "iteration": 7,
+    }
+    model = onnx.load(str(path))
+    for k, v in meta.items():
+        if k in drop:
+            continue
+        entry = model.metadata_props.add()
+        entry.key = k
+        entry.value = (meta_overrides or {}).get(k, json.dumps(v))
+    onnx.save(model, str(path))
+    return path
+
+
+def ort_action(path: Path, obs: np.ndarray) -> np.ndarray:
+    """The exported graph run by onnxruntime directly (what holosoma_inference does)."""
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    return sess.run(["action"], {"actor_obs": obs.reshape(1, -1).astype(np.float32)})[0][0]
