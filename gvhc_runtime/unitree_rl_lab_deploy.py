@@ -10,7 +10,8 @@ The format, as unitree_rl_lab's exporter writes it (``utils/export_deploy_cfg.py
 - ``actions.JointPositionAction``: ``scale``, ``offset`` (the policy's order), ``clip`` (null or one [lo, hi] per
   joint);
 - ``observations``: term name -> ``scale`` (one per dimension), ``clip`` (null or [lo, hi]), ``history_length``
-  (>= 1; Isaac Lab's per-term history, oldest first), in the order they are concatenated.
+  (>= 1; Isaac Lab's per-term history, oldest first), in the order they are concatenated; ``params`` as the
+  term takes them (``gait_phase``: ``period`` [s], sin and cos of its clock).
 unitree_rl_lab carries no licence: nothing of it is in the project, only this reading of the format.
 """
 
@@ -23,6 +24,8 @@ from gvhc.runtime.foreign_terms import SAME_MEANING, refuse_unmeasured
 
 SOURCE_SUFFIX = " (unitree_rl_lab deploy.yaml)"  # ends a config's ``source``: where its values came from
 KEYS = ("joint_ids_map", "step_dt", "stiffness", "damping", "default_joint_pos", "actions", "observations")
+# its term names -> the runtime's; unitree_rl_lab's gait_phase (a clock of params.period) is the runtime's
+TERMS = {**SAME_MEANING, "gait_phase": "gait_phase"}
 DEPLOY_ORIGINS = {
     "name": "the deploy.yaml's folder",
     "joint_names": "deploy.yaml joint_ids_map (policy joint -> SDK slot, named by the robot config)",
@@ -46,6 +49,15 @@ def _list(data: dict, key: str, where: str, n: int | None = None) -> list:
         want = f"a list of {n}" if n is not None else "a list"
         raise ConfigError(f"{where}: {key}: expected {want}, got {v!r:.80}")
     return v
+
+
+def _period(term: dict, where: str) -> float:
+    """unitree_rl_lab's gait_phase clock period [s] (``params.period``; its deploy advances the clock by
+    step_dt / period before each step: the runtime's gait_phase, first step at policy_dt)."""
+    v = (term.get("params") or {}).get("period")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+        raise ConfigError(f"{where}: expected a period > 0 [s], got {v!r}")
+    return float(v)
 
 
 def deploy_policy_config(path: str | Path, data: dict, sdk_joint_names: list[str]) -> dict:
@@ -79,11 +91,13 @@ def deploy_policy_config(path: str | Path, data: dict, sdk_joint_names: list[str
     refuse_unmeasured(list(obs_cfg), where, "Train the policy without it (unitree_rl_lab's velocity tasks can).")
     obs = []
     for name, t in obs_cfg.items():
-        if name not in SAME_MEANING:
+        if name not in TERMS:
             raise ConfigError(f"{where}: observation {name!r}: a term the runtime does not know "
-                              f"(it knows {sorted(SAME_MEANING)})")
+                              f"(it knows {sorted(TERMS)})")
         t = t or {}
-        term: dict = {"name": SAME_MEANING[name]}
+        term: dict = {"name": TERMS[name]}
+        if name == "gait_phase":
+            term["period"] = _period(t, f"{where}: observations.gait_phase.params.period")
         scale = t.get("scale")
         if scale is not None:
             term["scale"] = scale[0] if isinstance(scale, list) and len(set(scale)) == 1 else scale

@@ -8,10 +8,8 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from collections import deque
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import onnx
 import pytest
@@ -20,31 +18,14 @@ from onnx import TensorProto, helper
 
 from gvhc.controllers.policy import PolicyController
 from gvhc.deploy.wiring import load_policy
-from gvhc.robot.assets import mjcf_path
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.records import JointCommand, RobotState
 from tests.conftest import ROOT
+from tests.unitree_rl_lab_walker import isaac_order
 
 TERMS = [("base_ang_vel", 3, 0.2), ("projected_gravity", 3, 1.0), ("velocity_commands", 3, 1.0),
          ("joint_pos_rel", 29, 1.0), ("joint_vel_rel", 29, 0.05), ("last_action", 29, 1.0)]
 HISTORY = 5
-
-
-def isaac_order(cfg) -> list[int]:
-    """Isaac Lab's (PhysX's) joint order: breadth-first over the MJCF body tree from the base; as motor slots."""
-    spec = mujoco.MjSpec.from_file(str(mjcf_path(cfg.mjcf)))
-    spec.compiler.discardvisual = True
-    m = spec.compile()
-    kids: dict[int, list[int]] = {}
-    for b in range(1, m.nbody):
-        kids.setdefault(int(m.body_parentid[b]), []).append(b)
-    order, queue = [], deque([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, cfg.base_body)])
-    while queue:
-        for k in kids.get(queue.popleft(), []):
-            order += [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j)
-                      for j in range(m.body_jntadr[k], m.body_jntadr[k] + m.body_jntnum[k])]
-            queue.append(k)
-    return [cfg.joint_names.index(n) for n in order]
 
 
 def write_export(d: Path, cfg, *, terms=TERMS, weight: float = 0.0) -> Path:
