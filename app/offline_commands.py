@@ -66,7 +66,11 @@ def cmd_eval_reconstruction(a: argparse.Namespace) -> int:
     from gvhc.offline.eval_reconstruction import write_eval
 
     res = write_eval(a.run_dir, a.gt, a.json)  # every input file checked before any work
-    print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in res.items()))
+    fmt = lambda d: " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"  # noqa: E731
+                             for k, v in d.items() if not isinstance(v, dict))
+    print(fmt(res))
+    if "motion_world" in res:
+        print("in the motion's world (the scale every later stage uses): " + fmt(res["motion_world"]))
     return 0
 
 
@@ -199,7 +203,10 @@ def cmd_policy_diff(a: argparse.Namespace) -> int:
 def add_offline_parsers(sub) -> None:
     """The offline commands' parsers on the ``gvhc`` subparsers."""
     sy = sub.add_parser("synth", help="render the synthetic benchmark (a G1 walking in a known scene) with ground truth")
-    sy.add_argument("--scene", default="blocks", help="blocks or steps")
+    sy.add_argument("--scene", default="blocks",
+                    help="blocks, steps, tiles (periodic floor and wall), stairs (stairs, ramp, pillars, a wall near "
+                         "the camera) or clutter (small objects, textureless areas, the robot turning, a walking "
+                         "hand-held camera, the light changing); offline/synthetic/scene.py")
     sy.add_argument("--out", type=Path, required=True)
     sy.add_argument("--frames", type=int, default=144)
     sy.add_argument("--fps", type=float, default=24.0)

@@ -7,7 +7,8 @@ true over input depth), and, with registration error in them, from a similarity 
 centres and from camera-path lengths; mesh accuracy (mesh surface to the true surface), completeness (the
 true surface the pipeline meant to cover - seen by a frame within the meshing radius of the robot in that
 frame, eq. 16 - to the mesh), their mean as Chamfer distance, and the F-score at 5 cm; the mesh figures once more
-with the true scale (its shape alone).
+with the true scale (its shape alone). All of it in the alignment's world and, once estimate-motion has run, the
+headline figures again in the motion's world (``motion_world``: the scale every later stage uses).
 """
 
 from __future__ import annotations
@@ -104,7 +105,19 @@ def check_inputs(run: Path, gt: Path) -> None:
             raise EvalError(f"{run / name}: missing (run gvhc reconstruct on {run} first)")
 
 
+def _world_scale(run: Path) -> float | None:
+    """estimate-motion's world_scale (the motion's world: the aligned world scaled about its origin), or None
+    where the run has no motion yet."""
+    if not (run / "motion.npz").is_file():
+        return None
+    with np.load(run / "motion.npz") as m:
+        return float(m["world_scale"]) if "world_scale" in m.files else None
+
+
 def evaluate(run: Path, gt: Path, radius_m: float = 1.0) -> dict:
+    """The figures of the scene in the alignment's world (the keys at the top level) and, where the run has a
+    motion, in the motion's world as well (``motion_world``: the one scale the reference, the training scene
+    and the deployment share: the alignment's scale refined by the whole fitted G1)."""
     import trimesh
 
     check_inputs(run, gt)
@@ -113,29 +126,6 @@ def evaluate(run: Path, gt: Path, radius_m: float = 1.0) -> dict:
     T = np.load(run / "registration.npz")["T_cam_world"]
     a = np.load(run / "alignment.npz")
     al = Alignment(a["E"], a["b"], float(a["s"]), a["c"])
-    ok = np.isfinite(T[:, 0, 0])
-    _, R_Y_cam, C_Y = sim_parts(np.linalg.inv(T[ok]))  # camera poses in Y; per-frame depth scales dropped
-    C_est = al.apply(C_Y)  # camera centres, aligned frame
-    C_gt = cams_gt[ok, :3, 3]
-    seg_est = np.linalg.norm(np.diff(C_est, axis=0), axis=1).sum()
-    seg_gt = np.linalg.norm(np.diff(C_gt, axis=0), axis=1).sum()
-    R, t = aligned_to_truth(T, al, cams_gt)
-    err = np.linalg.norm(C_est @ R.T + t - C_gt, axis=1)
-    # RPE on consecutive registered frames: the relative motion in the earlier camera's axes, metric
-    R_gt = cams_gt[ok, :3, :3]
-    rel_t_e = np.einsum("nji,nj->ni", R_Y_cam[:-1], C_Y[1:] - C_Y[:-1]) * al.s
-    rel_t_g = np.einsum("nji,nj->ni", R_gt[:-1], C_gt[1:] - C_gt[:-1])
-    rpe_t = np.linalg.norm(rel_t_e - rel_t_g, axis=1)
-    rel_e = np.einsum("nji,njk->nik", R_Y_cam[:-1], R_Y_cam[1:])
-    rel_g = np.einsum("nji,njk->nik", R_gt[:-1], R_gt[1:])
-    cos = (np.einsum("nij,nij->n", rel_e, rel_g) - 1) / 2
-    rpe_r = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-    true_up = cams_gt[0][:3, :3].T @ np.array([0.0, 0.0, 1.0])
-    gravity = float(np.degrees(np.arccos(np.clip(al.up_in_Y @ true_up, -1.0, 1.0))))
-    # mesh vs the true scene, in the true world via the camera alignment. Accuracy: samples of the mesh
-    # surface against the whole true surface; completeness: the true surface the pipeline meant to cover,
-    # i.e. seen (within 2 cm of a true static point of some frame) and within the meshing radius of the
-    # robot's path; what no frame showed cannot be asked of it
     mesh = trimesh.load(run / "scene.stl")
     v, _ = trimesh.sample.sample_surface(mesh, 200000, seed=0)
     dense, _ = trimesh.sample.sample_surface(mesh, 1000000, seed=1)
@@ -146,56 +136,107 @@ def evaluate(run: Path, gt: Path, radius_m: float = 1.0) -> dict:
     # the region the pipeline meant to cover: true surface seen by a frame within the radius of the robot
     # in that frame (eq. 16). The looser region - seen by any frame, within the radius of the robot's path
     # anywhere - also asks for floor a frame showed while the robot was elsewhere; reported beside it
-    truth = samples[cKDTree(seen_near).query(samples)[0] < 0.02]
-    truth_path = samples[(cKDTree(path).query(samples[:, :2])[0] < radius_m) & (cKDTree(seen).query(samples)[0] < 0.02)]
+    # bounded queries: an unbounded nearest neighbour of a sample far from every seen point costs a search of
+    # much of the tree (100 s for 400k samples against 1M points); only "within 2 cm" is asked
+    near = lambda pts: cKDTree(pts).query(samples, distance_upper_bound=0.02)[0] < 0.02  # noqa: E731
+    truth = samples[near(seen_near)]
+    truth_path = samples[(cKDTree(path).query(samples[:, :2])[0] < radius_m) & near(seen)]
     props = json.loads((gt / "synth.json").read_text())["props"]
-
-    def mesh_scores(s: float, R_: np.ndarray, t_: np.ndarray, truth: np.ndarray = truth
-                    ) -> tuple[np.ndarray, np.ndarray, float]:
-        d_acc = distance_to_boxes(s * v @ R_.T + t_, props)  # exact: true-surface samples would add their spacing
-        d_comp = cKDTree(s * dense @ R_.T + t_).query(truth)[0]
-        prec, rec = float((d_acc < 0.05).mean()), float((d_comp < 0.05).mean())
-        return d_acc, d_comp, 0.0 if prec + rec == 0 else 2 * prec * rec / (prec + rec)
-
-    d_acc, d_comp, f5 = mesh_scores(1.0, R, t)
-    _, d_comp_p, f5_p = mesh_scores(1.0, R, t, truth_path)
     # the pipeline's metric scale against the truth: registration units are frame 0's depth units, so
     # the true factor to metres is the ratio of true to input depth in frame 0 (1 for exact geometry)
     s_true = _frame0_scale(run, gt) if (run / "inputs.json").is_file() else float("nan")
-    # the mesh once more with that scale corrected: its shape alone, apart from the automatic scale
-    if np.isfinite(s_true):
-        fixed = Alignment(al.E, al.b, s_true, al.c)
-        R_s, t_s = aligned_to_truth(T, fixed, cams_gt)
-        k = s_true / al.s  # aligned frame -> corrected aligned frame: a scaling about the aligned origin
-        d_acc_s, d_comp_s, f5_s = mesh_scores(k, R_s, t_s - k * al.c @ R_s.T + fixed.c @ R_s.T)
-    else:
-        d_acc_s, d_comp_s, f5_s = d_acc, d_comp, f5
-    # the scale a similarity fitted to the camera centres asks for: registration error included (the
-    # path of a hand-held camera is short, so a few cm of ATE move it by percent)
-    A, B = C_est @ R.T, C_gt
-    s_fit = float(((A - A.mean(0)) * (B - B.mean(0))).sum() / ((A - A.mean(0)) ** 2).sum())
-    return {
-        "ate_m": float(np.sqrt(np.mean(err ** 2))),
-        "ate_scale_fitted": False,
-        "rpe_trans_m": float(np.mean(rpe_t)),
-        "rpe_rot_deg": float(np.mean(rpe_r)),
-        "gravity_err_deg": gravity,
-        "scale_err_rel": float(abs(al.s / s_true - 1.0)),
-        "scale_err_centres_rel": float(abs(1.0 / s_fit - 1.0)),  # true = s_fit x estimated
-        "scale_err_path_rel": float(abs(seg_est / seg_gt - 1.0)),
-        "chamfer_m": float(0.5 * (d_acc.mean() + d_comp.mean())),
-        "accuracy_m": float(np.median(d_acc)),
-        "completeness_m": float(np.median(d_comp)),
-        "fscore_5cm": f5,
-        "precision_5cm": float((d_acc < 0.05).mean()),
-        "recall_5cm": float((d_comp < 0.05).mean()),
-        "chamfer_path_region_m": float(0.5 * (d_acc.mean() + d_comp_p.mean())),
-        "fscore_5cm_path_region": f5_p,
-        "chamfer_scale_fitted_m": float(0.5 * (d_acc_s.mean() + d_comp_s.mean())),
-        "fscore_5cm_scale_fitted": f5_s,
-        "frames_registered": int(ok.sum()),
-        "frames": int(len(ok)),
-    }
+    scene_truth = _SceneTruth(cams_gt, T, v, dense, truth, truth_path, props, s_true)
+    res = scene_truth.scores(al)
+    k = _world_scale(run)
+    if k is not None:
+        # the motion's world: the aligned world and its mesh scaled by k about the aligned origin
+        m = scene_truth.scores(Alignment(al.E, al.b, k * al.s, k * al.c), mesh_scale=k)
+        res["motion_world"] = {"world_scale": k, **{key: m[key] for key in MOTION_WORLD_KEYS}}
+    return res
+
+
+MOTION_WORLD_KEYS = ("ate_m", "scale_err_rel", "scale_err_centres_rel", "chamfer_m", "fscore_5cm",
+                     "chamfer_path_region_m", "fscore_5cm_path_region")
+
+
+class _SceneTruth:
+    """What one evaluation compares against, computed once: the true cameras, the registration, the mesh's
+    surface samples (in its own world) and the true surface the pipeline meant to cover."""
+
+    def __init__(self, cams_gt, T, v, dense, truth, truth_path, props, s_true) -> None:
+        self.cams_gt, self.T, self.v, self.dense = cams_gt, T, v, dense
+        self.truth, self.truth_path, self.props, self.s_true = truth, truth_path, props, s_true
+
+    def _mesh(self, s: float, R_: np.ndarray, t_: np.ndarray, truth: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, float]:
+        d_acc = distance_to_boxes(s * self.v @ R_.T + t_, self.props)  # exact: true-surface samples would add their spacing
+        d_comp = cKDTree(s * self.dense @ R_.T + t_).query(truth)[0]
+        prec, rec = float((d_acc < 0.05).mean()), float((d_comp < 0.05).mean())
+        return d_acc, d_comp, 0.0 if prec + rec == 0 else 2 * prec * rec / (prec + rec)
+
+    def scores(self, al: Alignment, mesh_scale: float = 1.0) -> dict:
+        """The figures for the cameras through ``al`` and the mesh scaled by mesh_scale about the origin."""
+        cams_gt, T, s_true = self.cams_gt, self.T, self.s_true
+        ok = np.isfinite(T[:, 0, 0])
+        _, R_Y_cam, C_Y = sim_parts(np.linalg.inv(T[ok]))  # camera poses in Y; per-frame depth scales dropped
+        C_est = al.apply(C_Y)  # camera centres, aligned frame
+        C_gt = cams_gt[ok, :3, 3]
+        seg_est = np.linalg.norm(np.diff(C_est, axis=0), axis=1).sum()
+        seg_gt = np.linalg.norm(np.diff(C_gt, axis=0), axis=1).sum()
+        R, t = aligned_to_truth(T, al, cams_gt)
+        err = np.linalg.norm(C_est @ R.T + t - C_gt, axis=1)
+        # RPE on consecutive registered frames: the relative motion in the earlier camera's axes, metric
+        R_gt = cams_gt[ok, :3, :3]
+        rel_t_e = np.einsum("nji,nj->ni", R_Y_cam[:-1], C_Y[1:] - C_Y[:-1]) * al.s
+        rel_t_g = np.einsum("nji,nj->ni", R_gt[:-1], C_gt[1:] - C_gt[:-1])
+        rpe_t = np.linalg.norm(rel_t_e - rel_t_g, axis=1)
+        rel_e = np.einsum("nji,njk->nik", R_Y_cam[:-1], R_Y_cam[1:])
+        rel_g = np.einsum("nji,njk->nik", R_gt[:-1], R_gt[1:])
+        cos = (np.einsum("nij,nij->n", rel_e, rel_g) - 1) / 2
+        rpe_r = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+        true_up = cams_gt[0][:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        gravity = float(np.degrees(np.arccos(np.clip(al.up_in_Y @ true_up, -1.0, 1.0))))
+        # mesh vs the true scene, in the true world via the camera alignment. Accuracy: samples of the mesh
+        # surface against the whole true surface; completeness: the true surface the pipeline meant to cover,
+        # i.e. seen (within 2 cm of a true static point of some frame) and within the meshing radius of the
+        # robot's path; what no frame showed cannot be asked of it
+        d_acc, d_comp, f5 = self._mesh(mesh_scale, R, t, self.truth)
+        _, d_comp_p, f5_p = self._mesh(mesh_scale, R, t, self.truth_path)
+        # the mesh once more with the true scale: its shape alone, apart from the automatic scale
+        if np.isfinite(s_true):
+            fixed = Alignment(al.E, al.b, s_true, al.c)
+            R_s, t_s = aligned_to_truth(T, fixed, cams_gt)
+            k = s_true / al.s  # this world -> the corrected one: a scaling about the aligned origin
+            d_acc_s, d_comp_s, f5_s = self._mesh(k * mesh_scale, R_s, t_s - k * al.c @ R_s.T + fixed.c @ R_s.T,
+                                                 self.truth)
+        else:
+            d_acc_s, d_comp_s, f5_s = d_acc, d_comp, f5
+        # the scale a similarity fitted to the camera centres asks for: registration error included (the
+        # path of a hand-held camera is short, so a few cm of ATE move it by percent)
+        A, B = C_est @ R.T, C_gt
+        s_fit = float(((A - A.mean(0)) * (B - B.mean(0))).sum() / ((A - A.mean(0)) ** 2).sum())
+        return {
+            "ate_m": float(np.sqrt(np.mean(err ** 2))),
+            "ate_scale_fitted": False,
+            "rpe_trans_m": float(np.mean(rpe_t)),
+            "rpe_rot_deg": float(np.mean(rpe_r)),
+            "gravity_err_deg": gravity,
+            "scale_err_rel": float(abs(al.s / s_true - 1.0)),
+            "scale_err_centres_rel": float(abs(1.0 / s_fit - 1.0)),  # true = s_fit x estimated
+            "scale_err_path_rel": float(abs(seg_est / seg_gt - 1.0)),
+            "chamfer_m": float(0.5 * (d_acc.mean() + d_comp.mean())),
+            "accuracy_m": float(np.median(d_acc)),
+            "completeness_m": float(np.median(d_comp)),
+            "fscore_5cm": f5,
+            "precision_5cm": float((d_acc < 0.05).mean()),
+            "recall_5cm": float((d_comp < 0.05).mean()),
+            "chamfer_path_region_m": float(0.5 * (d_acc.mean() + d_comp_p.mean())),
+            "fscore_5cm_path_region": f5_p,
+            "chamfer_scale_fitted_m": float(0.5 * (d_acc_s.mean() + d_comp_s.mean())),
+            "fscore_5cm_scale_fitted": f5_s,
+            "frames_registered": int(ok.sum()),
+            "frames": int(len(ok)),
+        }
 
 
 def write_eval(run: Path, gt: Path, out: Path) -> dict:

@@ -237,7 +237,8 @@ def measure_scale(model: PoseModel, src: FrameSource, q_all: np.ndarray, ok: np.
     """(kappa, per-frame samples): how much the aligned world must shrink for the G1 to have its true size.
 
     On up to ``scale_frames`` trusted frames the fit is rerun with a free depth scale sigma about the
-    camera and no temporal prior; kappa is the median sigma (clipped to +-10 %). Scaling the whole world
+    camera and no temporal prior; kappa is the median sigma (clipped to +-10 %; ``reconcile_scale`` then
+    weighs it against the alignment's own). Scaling the whole world
     by kappa about its origin then gives the right camera-to-robot distances (the automatic alignment's
     scale comes from a percentile of the first frame's robot heights; the full model measures it better).
     """
@@ -255,6 +256,26 @@ def measure_scale(model: PoseModel, src: FrameSource, q_all: np.ndarray, ok: np.
     if not sig:
         return 1.0, []
     return float(np.clip(np.median(sig), 0.9, 1.1)), sig
+
+
+# The automatic alignment's scale rests on the G1's standing head height in the first frame. Over the shipped
+# walk the head top varies by 0.74 % (std; 1.287-1.317 m against 1.32 standing), and the head's sphere fit on
+# one frame's exact depth was 0.15-1.2 % off on the benchmark scenes: 1.5 % is that estimate's uncertainty.
+ALIGNMENT_SCALE_SIGMA = 0.015
+
+
+def reconcile_scale(samples: list[float], sigma_alignment: float = ALIGNMENT_SCALE_SIGMA) -> tuple[float, float]:
+    """(world_scale, its standard uncertainty): the whole fitted G1's estimate (the samples' median, relative
+    to the alignment's scale) and the alignment's own (1), weighted by their inverse variances. Fewer than
+    three samples give no spread: their median then counts as uncertain as the alignment. Clipped to +-10 %."""
+    if not samples:
+        return 1.0, sigma_alignment
+    fit = float(np.median(samples))
+    se = scale_uncertainty(samples)
+    se = sigma_alignment if se is None else max(se, 1e-4)  # a zero spread (identical samples) is not certainty
+    w_fit, w_al = 1.0 / se ** 2, 1.0 / sigma_alignment ** 2
+    k = (w_fit * fit + w_al * 1.0) / (w_fit + w_al)
+    return float(np.clip(k, 0.9, 1.1)), float(1.0 / np.sqrt(w_fit + w_al))
 
 
 def scale_uncertainty(samples: list[float]) -> float | None:
@@ -392,13 +413,15 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
     if not ok.any():
         raise MotionError(f"{run_dir}: no frame could be fitted with confidence (inliers >= "
                           f"{cfg.min_inlier_frac}, coverage >= {cfg.min_coverage})")
-    kappa, sigmas = 1.0, []
+    kappa, kappa_err, fit_scale, sigmas = 1.0, None, None, []
     if cfg.refine_scale:
         with threadpool_limits(1, "blas"):
-            kappa, sigmas = measure_scale(model, src, q_all, ok, cfg)
+            fit_scale, sigmas = measure_scale(model, src, q_all, ok, cfg)
+        kappa, kappa_err = reconcile_scale(sigmas)
         err = scale_uncertainty(sigmas)
-        progress(f"estimate-motion: world scale {kappa:.4f}" + ("" if err is None else f" +- {err:.4f}") +
-                 f" from the G1's size on {len(sigmas)} frames")
+        progress(f"estimate-motion: world scale {kappa:.4f} +- {kappa_err:.4f}: the G1's size on {len(sigmas)} "
+                 f"frames gives {fit_scale:.4f}" + ("" if err is None else f" +- {err:.4f}") +
+                 f", the first frame's head height 1 +- {ALIGNMENT_SCALE_SIGMA}")
     t = np.arange(T) / fps
     pos, quat, joints = (np.array(a) for a in zip(*(model.split(q) for q in q_all)))
     group_ok = ok[:, None] & ~(group_cov < cfg.min_group_coverage)  # NaN (unseen) keeps the fitted value
@@ -420,8 +443,11 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
         "stage": "estimate-motion", "params": asdict(cfg), "fps": fps, "frames": T,
         "frames_trusted": int(ok.sum()), "frames_bridged": [int(i) for i in np.flatnonzero(~ok)],
         "group_frames_bridged": {n: int((~group_ok[:, g] & ok).sum()) for g, n in enumerate(model.group_names)},
-        # the alignment's scale (the first frame's head height) is off by world_scale - 1 as the whole G1 sees it
-        "world_scale": kappa, "world_scale_uncertainty": scale_uncertainty(sigmas),
+        # the alignment's scale (the first frame's head height) is off by world_scale - 1: the whole fitted G1's
+        # estimate reconciled with the alignment's, each weighted by its uncertainty (reconcile_scale)
+        "world_scale": kappa, "world_scale_uncertainty": kappa_err,
+        "world_scale_fit": fit_scale, "world_scale_fit_uncertainty": scale_uncertainty(sigmas),
+        "world_scale_alignment_uncertainty": ALIGNMENT_SCALE_SIGMA,
         "world_scale_samples": [round(float(x), 5) for x in sigmas],
         "fit_ms_median": float(np.median(fitted)) if fitted.size else None,
         "fit_cpu_ms_median": float(np.median(cpu_ms[npts >= cfg.min_points])) if fitted.size else None,

@@ -30,16 +30,17 @@ class SynthOptions:
     width: int = 1280
     height: int = 720
     seed: int = 0
-    command_vx: float = 0.5
+    command: tuple[float, float, float] | None = None  # (vx, vy, wz) of the walk; None: the scene's own
     # a failure mode: from this frame on the first prop stands 0.5 m further along x (the scene changes)
     move_prop_at: int | None = None
 
 
-def record_walk(frames: int, fps: float, vx: float) -> np.ndarray:
-    """(frames, 36) qpos of the G1 walking under the shipped policy, sampled at fps after a 1.5 s stand."""
+def record_walk(frames: int, fps: float, command: tuple[float, float, float]) -> np.ndarray:
+    """(frames, 36) qpos of the G1 walking under the shipped policy at command (vx, vy, wz), sampled at fps
+    after a 1.5 s stand."""
     from gvhc.deploy.wiring import RunOptions, build_run
 
-    opts = RunOptions(policy=POLICY, command=(vx, 0.0, 0.0), schedule="stand@0,run@0.5")
+    opts = RunOptions(policy=POLICY, command=tuple(command), schedule="stand@0,run@0.5")
     dt = opts.tick_dt
     t0 = 1.5
     # frame i shows the tick nearest to t0 + i / fps (at most 1 ms off; the stored pose is the rendered one)
@@ -113,17 +114,25 @@ def synthesize(opts: SynthOptions, out: Path, progress=print) -> Path:
     import mujoco
 
     from gvhc.robot.config import load_robot_config
-    from gvhc.offline.synthetic.camera import CV_FROM_MJ, camera_path
-    from gvhc.offline.synthetic.scene import build_scene, scene_props
+    from gvhc.offline.synthetic.camera import CV_FROM_MJ, camera_path, follow_path
+    from gvhc.offline.synthetic.scene import build_scene, light_factor, scene_spec
 
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_robot_config("g1_29dof")
-    props = scene_props(opts.scene, opts.seed)
+    command = opts.command if opts.command is not None else scene_spec(opts.scene, opts.seed).command
     progress(f"synth: simulating {opts.frames / opts.fps:.1f} s of walking")
-    qpos = record_walk(opts.frames, opts.fps, opts.command_vx)
-    model = build_scene(cfg, props, opts.width, opts.height)
+    qpos = record_walk(opts.frames, opts.fps, command)
+    scene = scene_spec(opts.scene, opts.seed, qpos[:, :2])
+    props = list(scene.props)
+    model = build_scene(cfg, scene, opts.width, opts.height)
     data = mujoco.MjData(model)
-    cams = camera_path(qpos[:, :3], opts.fps, opts.seed)
+    if scene.camera == "follow":
+        w, x, y, z = qpos[:, 3:7].T
+        cams = follow_path(qpos[:, :3], np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)), opts.fps, opts.seed)
+    else:
+        cams = camera_path(qpos[:, :3], opts.fps, opts.seed)
+    sun = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_LIGHT, "sun")
+    sun_diffuse = model.light_diffuse[sun].copy()
     cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "synth")
     K = intrinsics(opts.width, opts.height, float(model.cam_fovy[cam_id]))
     robot_bodies = set(range(1, model.nbody))  # the world body (0) holds the floor and the props
@@ -140,6 +149,7 @@ def synthesize(opts: SynthOptions, out: Path, progress=print) -> Path:
         for i in range(T):
             if opts.move_prop_at is not None and i == opts.move_prop_at and moved >= 0:
                 model.geom_pos[moved, 0] += 0.5
+            model.light_diffuse[sun] = sun_diffuse * light_factor(scene, i, T)
             data.qpos[:] = qpos[i]
             mujoco.mj_forward(model, data)
             R_mj = cams[i, :3, :3] @ CV_FROM_MJ
@@ -175,5 +185,7 @@ def synthesize(opts: SynthOptions, out: Path, progress=print) -> Path:
     np.savez_compressed(out / "masks.npz", masks=masks)
     np.savez_compressed(out / "robot.npz", qpos=qpos, joint_names=np.array(cfg.joint_names))
     write_scene_ply(out / "scene.ply", props)
-    (out / "synth.json").write_text(json.dumps({**asdict(opts), "props": [asdict(p) for p in props]}, indent=2))
+    (out / "synth.json").write_text(json.dumps({**asdict(opts), "command": list(command), "camera": scene.camera,
+                                                "floor": scene.floor, "light_dip": scene.light_dip,
+                                                "props": [asdict(p) for p in props]}, indent=2))
     return out
