@@ -194,15 +194,17 @@ def add_run_parsers(sub) -> None:
     r.add_argument("--bridge", default="mujoco", choices=["mujoco", "dds", "zenoh"],
                    help="mujoco (in-process simulation), dds (the G1's own protocol), zenoh (same bytes)")
     r.add_argument("--policy", type=Path, help="ONNX policy")
-    r.add_argument("--policy-config", type=Path, help="policy YAML or unitree_rl_lab deploy.yaml (default: the ONNX "
-                                                       "file's own metadata: the project's or mjlab's)")
+    r.add_argument("--policy-config", type=Path, help="policy YAML, unitree_rl_lab deploy.yaml or holosoma_inference "
+                                                       "config (its InferenceConfig as JSON/YAML; default: the ONNX "
+                                                       "file's own metadata: the project's, mjlab's or holosoma's)")
     r.add_argument("--command", action="append", help="velocity command, e.g. vx=0.5 (repeatable: vy=, wz=)")
     r.add_argument("--duration", type=float, default=10.0, help="seconds of run time")
     r.add_argument("--lockstep", action="store_true", help="simulation time, as fast as possible")
     r.add_argument("--rate", type=float, default=500.0, help="tick rate [Hz]")
     r.add_argument("--physics-dt", type=float, default=0.002, help="simulation step [s]")
     r.add_argument("--pd-model", choices=["explicit", "implicit"], default=None,
-                   help="simulated motor PD (default: the policy's metadata pd_model, else explicit)")
+                   help="simulated motor PD (default: the policy's own: its metadata pd_model, mjlab's and a "
+                        "unitree_rl_lab deploy.yaml's implicit, else explicit)")
     r.add_argument("--scene", type=Path, help="terrain and start pose for the simulator (e.g. RUN_DIR/scene.xml)")
     r.add_argument("--initial-pose", choices=["default", "zero"], default="default")
     r.add_argument("--sim-privileged", action="store_true",
@@ -252,9 +254,11 @@ def add_run_parsers(sub) -> None:
     sv.add_argument("--transport", choices=["dds", "zenoh"], default="dds")
     sv.add_argument("--scene", type=Path, help="terrain and start pose (e.g. RUN_DIR/scene.xml)")
     sv.add_argument("--pd-model", choices=["explicit", "implicit"], default=None,
-                    help="simulated motor PD (default: --policy's metadata pd_model, else explicit)")
+                    help="simulated motor PD (default: --policy's own: its metadata pd_model, mjlab's and a "
+                         "unitree_rl_lab export directory's implicit, else explicit)")
     sv.add_argument("--policy", type=Path, help="the policy that will be deployed: its PD model becomes the "
-                                               "simulated one (its ONNX metadata; mjlab's: implicit)")
+                                               "simulated one (its ONNX metadata; mjlab's and a unitree_rl_lab "
+                                               "export directory's: implicit)")
     _wire_args(sv)
     sv.add_argument("--mode-machine", type=int, default=None, help="report and require this (default: config)")
     sv.add_argument("--cmd-timeout", type=float, default=0.1, help="zero torque after this long without commands [s]")

@@ -40,7 +40,7 @@ class RunOptions:
     lockstep: bool = True
     tick_dt: float = 0.002
     physics_dt: float = 0.002
-    # the simulator's motor model; None: the one the policy's ONNX says it trained with, else explicit
+    # the simulator's motor model; None: the one the policy was trained with (trained_pd_model), else explicit
     pd_model: str | None = None
     scene: Path | None = None  # a scene file (robot/scene_file.py), e.g. RUN_DIR/scene.xml
     initial_pose: str = "default"
@@ -166,20 +166,27 @@ def resolved(opts: RunOptions) -> RunOptions:
     a replay of it see (the same for gvhc run, a test and gvhc check)."""
     pd_model = opts.pd_model
     if pd_model is None:
-        pd_model = trained_pd_model(opts.policy) if opts.policy is not None and opts.bridge == "mujoco" else "explicit"
+        pd_model = (trained_pd_model(opts.policy, opts.policy_config) if opts.policy is not None and opts.bridge == "mujoco"
+                    else "explicit")
     schedule = opts.schedule if opts.schedule is not None else ("stand@0,run@2" if opts.policy else "stand@0")
     status = opts.status if opts.status is not None else sys.stderr.isatty()
     return dataclasses.replace(opts, pd_model=pd_model, schedule=schedule, status=status)
 
 
-def trained_pd_model(policy: Path) -> str:
-    """The simulator PD a policy (ONNX or export directory) was trained with: its metadata's, mjlab's
-    implicit, else explicit (also for a path that is not there: loading it names that error)."""
+def trained_pd_model(policy: Path, config: Path | None = None) -> str:
+    """The simulator PD a policy (ONNX or export directory, with its --policy-config) was trained with: its
+    metadata's 'pd_model', else its format's (mjlab's and unitree_rl_lab's deploy.yaml: Isaac Lab's implicit),
+    else explicit (also for a path that is not there: loading it names that error)."""
+    from gvhc.runtime.config_files import load_mapping
     from gvhc.runtime.onnx_policy import read_metadata
     from gvhc.runtime.policy_contract import pd_model_of
+    from gvhc.runtime.unitree_rl_lab_deploy import is_deploy_yaml
 
-    onnx = policy_files(policy, None)[0]
-    return pd_model_of(read_metadata(onnx)) if onnx.is_file() else "explicit"
+    onnx, config = policy_files(policy, config)
+    if not onnx.is_file():
+        return "explicit"
+    deploy = config is not None and config.is_file() and is_deploy_yaml(load_mapping(config))
+    return pd_model_of(read_metadata(onnx), deploy_yaml=deploy)
 
 
 def policy_files(path: Path, config: Path | None) -> tuple[Path, Path | None]:
@@ -198,7 +205,7 @@ def policy_files(path: Path, config: Path | None) -> tuple[Path, Path | None]:
 
 def load_policy(robot: RobotConfig, path: Path, config: Path | None) -> OnnxPolicy:
     path, config = policy_files(path, config)
-    cfg = load_policy_config(config, robot.joint_names) if config is not None else None
+    cfg = load_policy_config(config, robot.joint_names, onnx_path=path) if config is not None else None
     policy = OnnxPolicy(path, cfg)
     for name in policy.cfg.joint_names + (policy.cfg.hold.joint_names if policy.cfg.hold else []):
         robot.index_of(name, where=f"policy config {policy.cfg.source}")

@@ -4,6 +4,7 @@ these."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import TypeVar
 
@@ -39,6 +40,21 @@ def load_yaml(path: Path) -> dict:
         raise ConfigError(f"{path}: not valid YAML{at}: {problem}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def load_mapping(path: Path) -> dict:
+    """A config file as a mapping: JSON for ``.json`` (YAML 1.1 would read ``1e-05`` as text), else YAML."""
+    if path.suffix.lower() != ".json":
+        return load_yaml(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: file not found")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}: not valid JSON (line {e.lineno}, column {e.colno}): {e.msg}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected an object at the top level, got {type(data).__name__}")
     return data
 
 

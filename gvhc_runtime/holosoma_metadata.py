@@ -23,8 +23,9 @@ Read from holosoma's own source (github.com/amazon-far/holosoma, commit fc600e7 
   ``json.loads`` (its observation layout and default pose come from its own configuration).
 
 The models holosoma_inference ships predate ``experiment_config`` (they carry ``dof_names``, ``kp``, ``kd``,
-``command_ranges`` only): their default pose, action scale and observations are in no file, so they are
-refused with the missing key named (give ``--policy-config``). Whole-body-tracking exports (a
+``command_ranges`` only): their default pose, action scale and observations are holosoma_inference's own
+configuration, so alone they are refused with the missing key named; ``--policy-config`` with that
+configuration reads them (``holosoma_inference_config.py``). Whole-body-tracking exports (a
 ``motion_command``; outputs ``ref_pos_xyz``, ``ref_quat_xyzw``) are refused: their reference is not read.
 Holosoma computes the PD torque itself each physics step: the simulator's explicit PD.
 """
@@ -233,7 +234,8 @@ def holosoma_policy_config(onnx_path: str | Path, meta: dict[str, str]) -> dict:
     if EXPERIMENT not in meta:
         raise ConfigError(f"{where}: no {EXPERIMENT!r} key (an export made before holosoma's exporter wrote it, like "
                           f"the models holosoma_inference ships, has only dof_names, kp, kd, command_ranges): the "
-                          f"default pose, action scale and observations are not in the file; pass --policy-config")
+                          f"default pose, action scale and observations are not in the file; pass --policy-config "
+                          f"with holosoma_inference's config (its InferenceConfig as JSON or YAML)")
     ec = _json(meta, EXPERIMENT, where)
     if not isinstance(ec, dict):
         raise ConfigError(f"{where}: metadata {EXPERIMENT!r}: expected a JSON object")

@@ -13,7 +13,9 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from gvhc.runtime.errors import ConfigError
-from gvhc.runtime.config_files import format_validation_error, load_yaml
+from gvhc.runtime.config_files import format_validation_error, load_mapping
+from gvhc.runtime.holosoma_inference_config import SOURCE_SUFFIX as INFERENCE_SOURCE_SUFFIX
+from gvhc.runtime.holosoma_inference_config import inference_policy_config, is_inference_config, onnx_metadata
 from gvhc.runtime.unitree_rl_lab_deploy import SOURCE_SUFFIX as DEPLOY_SOURCE_SUFFIX
 from gvhc.runtime.unitree_rl_lab_deploy import deploy_policy_config, is_deploy_yaml
 
@@ -226,15 +228,23 @@ def policy_config_from_data(data: dict, where: str) -> PolicyConfig:
     return cfg.model_copy(update={"source": where})
 
 
-def load_policy_config(path: str | Path, sdk_joint_names: list[str] | None = None) -> PolicyConfig:
-    """The project's policy YAML, or unitree_rl_lab's deploy.yaml (which names joints by the robot's motor
-    slots: sdk_joint_names, the robot config's motor order, is then needed)."""
+def load_policy_config(path: str | Path, sdk_joint_names: list[str] | None = None,
+                       onnx_path: str | Path | None = None) -> PolicyConfig:
+    """The project's policy YAML, unitree_rl_lab's deploy.yaml (which names joints by the robot's motor slots:
+    sdk_joint_names, the robot config's motor order, is then needed) or holosoma_inference's config (its
+    InferenceConfig written out; the gains are the ONNX's metadata: onnx_path, the policy it configures)."""
     p = Path(path)
-    data = load_yaml(p)
+    data = load_mapping(p)
     if is_deploy_yaml(data):
         if sdk_joint_names is None:
             raise ConfigError(f"{p}: a unitree_rl_lab deploy.yaml names joints by motor slot; the robot is needed")
         return policy_config_from_data(deploy_policy_config(p, data, sdk_joint_names), f"{p}{DEPLOY_SOURCE_SUFFIX}")
+    if is_inference_config(data):
+        if onnx_path is None:
+            raise ConfigError(f"{p}: a holosoma_inference config takes the gains from its ONNX's metadata; the "
+                              f"ONNX is needed")
+        return policy_config_from_data(inference_policy_config(p, data, onnx_path, onnx_metadata(onnx_path)),
+                                       f"{p}{INFERENCE_SOURCE_SUFFIX}")
     return policy_config_from_data(data, str(p))
 
 

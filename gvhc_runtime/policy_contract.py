@@ -3,7 +3,8 @@ and `gvhc policy diff` compares.
 
 Origins: a YAML file or the project's own metadata entry name the field they set (fields they leave out
 are "default"); an mjlab ONNX names the exporter's metadata key, or the mjlab task setting it assumes; a
-holosoma ONNX names its metadata key and the path inside its experiment_config.
+holosoma ONNX names its metadata key and the path inside its experiment_config; a holosoma_inference config
+names its file and the InferenceConfig field; a deploy.yaml names its key.
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gvhc.runtime.config_files import load_mapping
+from gvhc.runtime.holosoma_inference_config import SOURCE_SUFFIX as INFERENCE_SOURCE_SUFFIX
+from gvhc.runtime.holosoma_inference_config import inference_origins
 from gvhc.runtime.holosoma_metadata import HOLOSOMA_ORIGINS, is_holosoma_metadata
 from gvhc.runtime.mjlab_metadata import MJLAB_ORIGINS, MJLAB_PD_MODEL, is_mjlab_metadata
 from gvhc.runtime.observations import term_dims
@@ -49,7 +53,13 @@ def origins_of(cfg: PolicyConfig, config_path: Path | None, metadata: dict[str, 
     """Top-level field -> where its value came from."""
     if config_path is not None and (cfg.source or "").endswith(DEPLOY_SOURCE_SUFFIX):
         out = {**{f: "default" for f in PolicyConfig.model_fields}, **DEPLOY_ORIGINS}
-        out["pd_model"] = "default (explicit: deploy.yaml does not say)"
+        out["pd_model"] = DEPLOY_PD_ORIGIN if "pd_model" not in metadata else "ONNX metadata 'pd_model'"
+        return out
+    if config_path is not None and (cfg.source or "").endswith(INFERENCE_SOURCE_SUFFIX):
+        out = {**{f: "default" for f in PolicyConfig.model_fields},
+               **inference_origins(config_path, load_mapping(config_path), metadata)}
+        if "pd_model" in metadata:
+            out["pd_model"] = "ONNX metadata 'pd_model'"
         return out
     if config_path is not None:
         src = f"{config_path}"
@@ -67,10 +77,20 @@ def origins_of(cfg: PolicyConfig, config_path: Path | None, metadata: dict[str, 
     return out
 
 
-def pd_model_of(metadata: dict[str, str]) -> str:
-    """The simulator PD model a policy was trained with, as `gvhc run --bridge mujoco` takes it."""
-    trained = metadata.get("pd_model") or (MJLAB_PD_MODEL if is_mjlab_metadata(metadata) else None)
-    return trained if trained in ("explicit", "implicit") else "explicit"
+DEPLOY_PD_MODEL = "implicit"
+DEPLOY_PD_ORIGIN = ("default for a unitree_rl_lab deploy.yaml (implicit: unitree_rl_lab trains in Isaac Lab, whose "
+                    "G1 actuators are implicit PD; deploy.yaml does not say; gvhc run --pd-model explicit overrides)")
+
+
+def pd_model_of(metadata: dict[str, str], *, deploy_yaml: bool = False) -> str:
+    """The simulator PD model a policy was trained with, as `gvhc run --bridge mujoco` takes it: the ONNX
+    metadata's 'pd_model', else its format's (mjlab's, a unitree_rl_lab deploy.yaml's: implicit), else explicit."""
+    trained = metadata.get("pd_model")
+    if trained in ("explicit", "implicit"):
+        return trained
+    if deploy_yaml:
+        return DEPLOY_PD_MODEL
+    return MJLAB_PD_MODEL if is_mjlab_metadata(metadata) else "explicit"
 
 
 def contract(cfg: PolicyConfig, n_obs: int | None, metadata: dict[str, str], origins: dict[str, str]
@@ -79,7 +99,8 @@ def contract(cfg: PolicyConfig, n_obs: int | None, metadata: dict[str, str], ori
     o = origins.get
     lines = [ContractLine("name", cfg.name, o("name", "default")),
              ContractLine("rate", f"{1.0 / cfg.policy_dt:g} Hz (policy_dt {cfg.policy_dt:g} s)", o("policy_dt", "default")),
-             ContractLine("pd_model", pd_model_of(metadata), o("pd_model", "default"))]
+             ContractLine("pd_model", pd_model_of(metadata, deploy_yaml=(cfg.source or "").endswith(DEPLOY_SOURCE_SUFFIX)),
+                          o("pd_model", "default"))]
     scale = np.broadcast_to(np.asarray(cfg.action.scale, dtype=float), (cfg.n_action,))
     joint_origin = _joined([o(k, "default") for k in ("joint_names", "default_joint_pos", "kp", "kd", "action")])
     lines.append(ContractLine("joints", f"{cfg.n_action}, in the policy's order (mapped to motors by name)",

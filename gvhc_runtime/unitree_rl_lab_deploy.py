@@ -12,6 +12,9 @@ The format, as unitree_rl_lab's exporter writes it (``utils/export_deploy_cfg.py
 - ``observations``: term name -> ``scale`` (one per dimension), ``clip`` (null or [lo, hi]), ``history_length``
   (>= 1; Isaac Lab's per-term history, oldest first), in the order they are concatenated; ``params`` as the
   term takes them (``gait_phase``: ``period`` [s], sin and cos of its clock).
+deploy.yaml has no PD model: a simulator takes implicit PD for it (unitree_rl_lab's ``UNITREE_G1_29DOF_CFG``,
+``assets/robots/unitree.py``, drives every G1 joint with Isaac Lab's ``ImplicitActuatorCfg``), unless the ONNX
+metadata's ``pd_model`` or ``--pd-model`` says otherwise (``policy_contract.pd_model_of``).
 unitree_rl_lab carries no licence: nothing of it is in the project, only this reading of the format.
 """
 

@@ -15,8 +15,8 @@ def add_check_parser(sub) -> None:
     c = sub.add_parser("check", help="pre-deployment robustness check: what topples a policy, and where the "
                                      "margins end (HTML + JSON report)")
     c.add_argument("policy", type=Path, help="ONNX policy, or a unitree_rl_lab export directory")
-    c.add_argument("--policy-config", type=Path, help="policy YAML or unitree_rl_lab deploy.yaml (default: the ONNX "
-                                                       "file's own metadata)")
+    c.add_argument("--policy-config", type=Path, help="policy YAML, unitree_rl_lab deploy.yaml or holosoma_inference "
+                                                       "config (default: the ONNX file's own metadata)")
     c.add_argument("--robot", default="g1_29dof", help="robot config name or YAML path")
     c.add_argument("--scene", type=Path, help="MuJoCo scene XML with a mesh terrain (as gvhc reconstruct writes)")
     c.add_argument("--out", type=Path, required=True, help="report directory (check.html, check.json)")
@@ -65,7 +65,7 @@ def cmd_check(a: argparse.Namespace) -> int:
     with_scene = a.scene is not None
     from gvhc.deploy.wiring import trained_pd_model
 
-    pd_model = trained_pd_model(a.policy)
+    pd_model = trained_pd_model(a.policy, a.policy_config)
     factors = select_factors([s.strip() for s in a.factors.split(",") if s.strip()] if a.factors else None, with_scene,
                              pd_model)
     hf = None

@@ -1,7 +1,9 @@
 """A holosoma-format locomotion ONNX for tests: a small torch MLP exported here on CPU, with metadata in the
 format holosoma's exporter writes (every value JSON text: dof_names, kp, kd, command_ranges,
-experiment_config; see gvhc/runtime/holosoma_metadata.py for the files it was read from). The numbers are
-this project's own (the G1 config's pose and gains), not holosoma's; no holosoma file is used."""
+experiment_config; see gvhc/runtime/holosoma_metadata.py for the files it was read from), and holosoma_inference's
+InferenceConfig written out (``inference_config``: what ``--policy-config`` takes beside a shipped-style ONNX, whose
+metadata has no experiment_config; gvhc/runtime/holosoma_inference_config.py). The numbers are this project's own
+(the G1 config's pose and gains), not holosoma's; no holosoma file is used."""
 
 from __future__ import annotations
 
@@ -121,3 +123,52 @@ def ort_action(path: Path, obs: np.ndarray) -> np.ndarray:
 
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     return sess.run(["action"], {"actor_obs": obs.reshape(1, -1).astype(np.float32)})[0][0]
+
+
+INFERENCE_RATE = 50.0  # this fixture's task.rl_rate [Hz]
+
+
+def inference_config(robot, *, terms=LOCO_TERMS, history: int = 1, gains: bool = False) -> dict:
+    """holosoma_inference's InferenceConfig (robot, observation, task) as ``dataclasses.asdict`` writes it, with
+    this project's numbers; fields the reader ignores are there as a full dump has them. gains: set
+    robot.motor_kp/kd (holosoma_inference's override of the metadata's) to 1.5 x the stand gains."""
+    names = list(robot.joint_names)
+    kp, kd = robot.gain_arrays("stand")
+    n = len(names)
+    return {
+        "robot": {
+            "robot_type": "g1_29dof", "robot": "g1", "default_dof_angles": [float(q) for q in robot.q_default],
+            "default_motor_angles": [float(q) for q in robot.q_default], "motor2joint": list(range(n)),
+            "joint2motor": list(range(n)), "dof_names": names, "dof_names_upper_body": names[15:],
+            "dof_names_lower_body": names[:15], "motor_kp": (1.5 * kp).tolist() if gains else None,
+            "motor_kd": (1.5 * kd).tolist() if gains else None, "stiff_startup_pos": None, "sdk_type": "unitree",
+            "motor_type": "serial", "message_type": "HG", "num_motors": n, "num_joints": n,
+            "torso_link_name": "torso_link", "unitree_legged_const": {"LOWLEVEL": 255}, "use_sensor": False,
+        },
+        "observation": {
+            "obs_dict": {"actor_obs": list(terms), "critic_obs": list(terms) + ["base_lin_vel"]},
+            "obs_dims": {name: dim for name, (_, _, dim) in terms.items()} | {"base_lin_vel": 3},
+            "obs_scales": {name: scale for name, (_, scale, _) in terms.items()} | {"base_lin_vel": 1.5},
+            "history_length_dict": {"actor_obs": history, "critic_obs": 1},
+        },
+        "task": {"model_path": "", "rl_rate": INFERENCE_RATE, "policy_action_scale": ACTION_SCALE, "use_phase": True,
+                 "gait_period": GAIT_PERIOD, "domain_id": 0, "interface": "lo", "use_joystick": False},
+    }
+
+
+def write_shipped_style(dir: Path, robot, *, weight: float = 0.0, history: int = 1, config_edit=None,
+                        suffix: str = ".json") -> tuple[Path, Path]:
+    """(ONNX, config): an ONNX with the metadata holosoma_inference's shipped models carry (dof_names, kp, kd,
+    command_ranges; no experiment_config) and its InferenceConfig as JSON (suffix ".json") or YAML;
+    config_edit(dict) changes the config in place first."""
+    import yaml
+
+    dir.mkdir(parents=True, exist_ok=True)
+    onnx_path = write_holosoma_onnx(dir / "loco_shipped.onnx", robot, weight=weight, history=history,
+                                    drop=("experiment_config", "robot_urdf_path", "iteration"))
+    cfg = inference_config(robot, history=history)
+    if config_edit is not None:
+        config_edit(cfg)
+    path = dir / f"g1_29dof_loco{suffix}"
+    path.write_text(json.dumps(cfg, indent=1) if suffix == ".json" else yaml.safe_dump(cfg, sort_keys=False))
+    return onnx_path, path

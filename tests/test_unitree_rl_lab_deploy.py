@@ -17,7 +17,7 @@ import yaml
 from onnx import TensorProto, helper
 
 from gvhc.controllers.policy import PolicyController
-from gvhc.deploy.wiring import load_policy
+from gvhc.deploy.wiring import RunOptions, load_policy, resolved, trained_pd_model
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.records import JointCommand, RobotState
 from tests.conftest import ROOT
@@ -127,6 +127,26 @@ def test_gvhc_run_takes_the_export_directory_with_no_other_flag(tmp_path, g1_cfg
     assert inspect.returncode == 0, inspect.stderr
     assert "deploy.yaml stiffness (SDK order, read through joint_ids_map)" in inspect.stdout
     assert "vx [-0.5, 1]  vy [-0.3, 0.3]  wz [-0.2, 0.2]" in inspect.stdout
+    pd = next(line for line in inspect.stdout.splitlines() if line.split()[:1] == ["pd_model"])
+    assert pd.split()[1] == "implicit" and "unitree_rl_lab trains in Isaac Lab, whose G1 actuators are implicit PD" in pd
+    assert "--pd-model explicit overrides" in pd
+
+
+def test_a_deploy_yaml_policy_simulates_implicit_pd_unless_told_otherwise(tmp_path, g1_cfg):
+    """unitree_rl_lab's G1 trains under Isaac Lab's implicit actuators: the simulator's default for a deploy.yaml;
+    --pd-model (RunOptions.pd_model) and an ONNX metadata 'pd_model' still override it."""
+    d = write_export(tmp_path / "g1_velocity", g1_cfg)
+    onnx_path = d / "exported" / "policy.onnx"
+    assert trained_pd_model(d) == "implicit"  # the directory: its params/deploy.yaml
+    assert trained_pd_model(onnx_path, d / "params" / "deploy.yaml") == "implicit"
+    assert trained_pd_model(onnx_path) == "explicit"  # the bare ONNX says nothing
+    assert resolved(RunOptions(policy=d)).pd_model == "implicit"
+    assert resolved(RunOptions(policy=d, pd_model="explicit")).pd_model == "explicit"
+    model = onnx.load(str(onnx_path))
+    entry = model.metadata_props.add()
+    entry.key, entry.value = "pd_model", "explicit"
+    onnx.save(model, str(onnx_path))
+    assert trained_pd_model(d) == "explicit"
 
 
 def test_unmeasurable_terms_and_bad_slots_are_refused_with_the_reason(tmp_path, g1_cfg):

@@ -106,7 +106,9 @@ def test_gvhc_run_walks_it_with_no_other_flag(walker, tmp_path):
     s = json.loads(summary.read_text())
     assert s["final_mode"] == "RUN" and not s["fell"] and s["run_time_s"] >= 9.99, proc.stderr
     assert s["min_base_height_m"] > 0.6
-    assert 0.35 < s["mean_forward_speed_mps"] < 0.7  # 0.59 measured (the stateful original: 0.47)
+    # under implicit PD, a deploy.yaml's default (rl_gym trained it with explicit PD): 0.62 measured; under
+    # explicit (--pd-model explicit) 0.59; the stateful original 0.47
+    assert 0.35 < s["mean_forward_speed_mps"] < 0.7
     assert s["policy_rate_hz_in_run"] == pytest.approx(50.0, rel=0.02)
 
 
@@ -116,7 +118,8 @@ def test_gvhc_check_passes_its_nominal_scenario(walker, tmp_path, capsys):
                "--duration", "8", "--workers", "1"])
     said = capsys.readouterr()
     assert rc == 0 and "PASS: nominal survived" in said.out, said
-    assert "motor PD model: explicit (the policy's own" in said.err
+    # nominal: a deploy.yaml's implicit PD; explicit (what rl_gym trained it with) is the swept choice
+    assert "motor PD model: implicit (the policy's own" in said.err
     nominal = json.loads((out / "check.json").read_text())["nominal"]
     assert nominal["survived"] and nominal["final_mode"] == "RUN" and nominal["values"]["commands"] == "tour"
     assert nominal["vel_error_mps"] < 0.3
