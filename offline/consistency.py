@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from gvhc.offline.free_space import nearest_depth, violation_fraction
+
 if TYPE_CHECKING:
     from gvhc.offline.registration import Registration
 
@@ -45,25 +47,6 @@ class Consistency:
         return [(a, b - 1) for a, b in zip(edges[:-1], edges[1:])]
 
 
-def violation_fraction(Y_t: np.ndarray, T_cam_Y_s: np.ndarray, K_s: np.ndarray, z_s: np.ndarray,
-                       ok_s: np.ndarray, cfg: ConsistencyConfig) -> float:
-    """Fraction of points Y_t (N, 3) (registration frame) that land on a static, valid pixel of frame s and
-    lie in front of its depth z_s (H, W) by more than the tolerance; NaN when none land."""
-    X = Y_t @ T_cam_Y_s[:3, :3].T + T_cam_Y_s[:3, 3]
-    X = X[X[:, 2] > 1e-3]
-    uv = X @ K_s.T
-    u = np.rint(uv[:, 0] / uv[:, 2]).astype(int)
-    v = np.rint(uv[:, 1] / uv[:, 2]).astype(int)
-    H, W = z_s.shape
-    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-    u, v, z = u[inside], v[inside], X[inside, 2]
-    hit = ok_s[v, u]
-    if hit.sum() < 50:
-        return float("nan")
-    surf = z_s[v[hit], u[hit]]  # z_s: the nearest depth around each pixel, so edges do not count
-    return float((z[hit] < surf - (cfg.tol_m + cfg.rel_tol * surf)).mean())
-
-
 def check_consistency(points: np.ndarray, static: np.ndarray, reg: "Registration", K: np.ndarray,
                       cfg: ConsistencyConfig = ConsistencyConfig()) -> Consistency:
     """points (T, H, W, 3) camera frames; static (T, H, W) bool (static and valid); reg the registration
@@ -79,19 +62,13 @@ def check_consistency(points: np.ndarray, static: np.ndarray, reg: "Registration
             pick = rng.choice(len(u), cfg.samples, replace=False)
             v, u = v[pick], u[pick]
         Y[t] = reg.frame_to_world(t, points[t][v, u])
-    import cv2
-
-    # nearest valid depth in a 5x5 neighbourhood: a point rounded onto the background next to an edge
-    # is not in front of anything
-    kernel = np.ones((5, 5), np.uint8)
-    near = {s: cv2.erode(np.where(static[s], _depth(reg, points[s], s), np.inf).astype(np.float32), kernel)
-            for s in frames}
+    near = {s: nearest_depth(_depth(reg, points[s], s), static[s]) for s in frames}
     F = len(frames)
     V = np.full((F, F), np.nan)
     for i, t in enumerate(frames):
         for j, s in enumerate(frames):
             if i != j:
-                V[i, j] = violation_fraction(Y[t], T_cam_Y[s], K[s], near[s], static[s], cfg)
+                V[i, j] = violation_fraction(Y[t], T_cam_Y[s], K[s], near[s], static[s], cfg.tol_m, cfg.rel_tol)
     return Consistency(frames, V, _changes(frames, V, cfg), _outliers(frames, V, cfg))
 
 

@@ -28,6 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from gvhc.runtime.errors import GvhcError
 from gvhc.offline.depth_warp import apply_warp, refine
+from gvhc.offline.free_space import FreeSpace
 from gvhc.offline.similarity import kabsch, kabsch_batch, sim_matrix, sim_parts
 
 
@@ -83,6 +84,17 @@ class RegistrationConfig:
     # frames and a repeat takes its original's pose (smoothing over the index bent a 24 -> 30 fps clip's
     # path by 2.4 cm ATE, measured; 0.75 cm unsmoothed)
     repeat_grey: float = 0.5
+    # not in the paper, off by default: refuse an edge when more of frame a's static points, moved into frame b
+    # by it (and b's into a by its inverse), lie clearly in front of the surface the other frame sees (free
+    # space, 2 cm + 3 % of the depth) than max(max_violation, 4x the median edge's fraction). A flow field
+    # locked onto a wrong match (aliased texture, compression blocks) gives an edge whose own inliers agree
+    # with it to a centimetre while the rest of the view does not: on the small benchmark the refused edges
+    # were 10-119 cm off and violated 20-62 %, right ones 0.2-3 %. Measured with 0.1, small benchmarks
+    # (ATE / Chamfer [cm], off -> on): H.264 5.0 / 3.5 -> 5.5 / 1.0; depth-corrupted blocks 3.6 / 2.9 -> 2.5 /
+    # 4.4, tiles 1.7 / 3.7 -> 1.6 / 3.4, stairs 2.1 / 1.8 -> 1.8 / 1.7, clutter 5.8 / 3.0 -> 6.9 / 3.5 (its F@5cm
+    # 0.98 -> 0.86); exact inputs unchanged. Mixed, so not the default: removing wrong edges also removes what
+    # held some frames' depth scales
+    max_violation: float = 0.0
     seed: int = 0
 
 
@@ -95,6 +107,7 @@ class Edge:
     T_ab: np.ndarray  # (4, 4)
     inliers: int
     median_residual_m: float
+    violation: float = float("nan")  # free-space violation fraction (FreeSpace.violation); NaN: not checked
 
     @property
     def weight(self) -> float:
@@ -362,6 +375,16 @@ def verify_edges(edges: list[Edge], tol_m: float, tol_deg: float) -> list[Edge]:
     return kept
 
 
+def refuse_violating(edges: list[Edge], floor: float) -> list[Edge]:
+    """The edges whose free-space violation (``Edge.violation``) is at most max(floor, 4x the median edge's);
+    all of them when floor is 0 or no edge was checked."""
+    v = np.array([e.violation for e in edges])
+    if floor <= 0 or not np.isfinite(v).any():
+        return edges
+    limit = max(floor, 4.0 * float(np.nanmedian(v)))
+    return [e for e in edges if not e.violation > limit]
+
+
 def _bfs(n: int, edges: list[Edge]) -> np.ndarray:
     """(n, 4, 4) initial poses by breadth-first composition from frame 0; NaN where unreachable."""
     adj: dict[int, list[tuple[int, np.ndarray]]] = {i: [] for i in range(n)}
@@ -530,6 +553,7 @@ class _PairJob:
     ok: np.ndarray
     cfg: RegistrationConfig
     preset: int
+    free: "FreeSpace | None" = None
 
     def edge(self, pair: tuple[int, int], dis) -> tuple[Edge, np.ndarray, np.ndarray] | None:
         """The edge and, for the depth bend, up to cfg.warp_pairs of its inlier correspondences (x_a, x_b)
@@ -541,7 +565,8 @@ class _PairJob:
         fit = ransac_kabsch(x, y, self.cfg, rng)
         if fit is None:
             return None
-        e = Edge(a, b, fit[0], fit[1], fit[2])
+        e = Edge(a, b, fit[0], fit[1], fit[2],
+                 self.free.violation(a, b, fit[0], rng) if self.free is not None else float("nan"))
         if self.cfg.warp_degree <= 0:
             return e, x[:0], y[:0]
         inl = np.flatnonzero(fit[3])
@@ -576,7 +601,8 @@ def register(frames_rgb: np.ndarray, points: np.ndarray, valid: np.ndarray, robo
         raise RegistrationError(f"shapes disagree: frames {frames_rgb.shape}, points {points.shape}, "
                                 f"valid {valid.shape}, masks {robot_masks.shape}")
     gray = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames_rgb]
-    ok = static_masks(robot_masks, cfg.dilation_px) & valid & np.isfinite(points).all(axis=-1)
+    surface = static_masks(robot_masks, cfg.dilation_px) & valid & np.isfinite(points).all(axis=-1)
+    ok = surface.copy()
     if cfg.min_texture > 0:
         ok &= np.stack([textured(g, cfg.min_texture) for g in gray])
     preset = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
@@ -586,7 +612,8 @@ def register(frames_rgb: np.ndarray, points: np.ndarray, valid: np.ndarray, robo
     size = flow_size(gray[0].shape, cfg.flow_width)
     small = [g if size == g.shape[::-1] else cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in gray]
     cand = [candidates(points[t], ok[t], cfg.depth_keep) for t in range(n)]
-    job = _PairJob(small, points, cand, ok, cfg, preset)
+    free = FreeSpace(points, surface) if cfg.max_violation > 0 else None
+    job = _PairJob(small, points, cand, ok, cfg, preset, free)
     pairs = [(a, a + g) for g in cfg.gaps for a in range(0, n - g)]
     edges: list[Edge] = []
     corr: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
@@ -598,6 +625,7 @@ def register(frames_rgb: np.ndarray, points: np.ndarray, valid: np.ndarray, robo
             on_pair(k + 1, len(pairs))
     if not edges:
         raise RegistrationError("no frame pair has enough static correspondences to register")
+    edges = refuse_violating(edges, cfg.max_violation)
     edges = verify_edges(edges, cfg.verify_m, cfg.verify_deg)
     T, missing, used = solve_pose_graph(n, edges, cfg.verify_m, cfg.verify_deg, cfg.scale, cfg.scale_residual_m)
     warp = None

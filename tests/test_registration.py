@@ -242,3 +242,30 @@ def test_repeated_frames_are_found_and_take_their_originals_pose():
     np.testing.assert_allclose(c, 0.05 * m, atol=1e-9)  # a uniform motion survives the smoothing exactly
     flat = np.linalg.inv(smooth_poses(T, RegistrationConfig()))[:, 0, 3]
     assert np.abs(flat - 0.05 * m).max() > 0.005  # over the index, the repeats bend it
+
+
+def test_free_space_tells_a_wrong_edge_from_a_right_one(small_bench):
+    """The opt-in edge check (registration.max_violation): the true relative pose of two frames leaves (almost)
+    no static point of one in front of the other's surface; the same pose 40 cm off leaves many, even along
+    the floor, where only the props can tell."""
+    from gvhc.offline.free_space import FreeSpace, intrinsics_from_points
+    from gvhc.offline.registration import static_masks
+
+    g = np.load(small_bench / "geometry.npz")
+    points, valid = g["points"], g["valid"]
+    masks = np.load(small_bench / "masks.npz")["masks"]
+    K = np.load(small_bench / "intrinsics.npz")["K"]
+    assert np.allclose(intrinsics_from_points(points[0], valid[0]), K[0], atol=1e-3)
+    assert intrinsics_from_points(points[0], np.zeros_like(valid[0])) is None
+    cams = np.load(small_bench / "cameras.npz")["T_world_cam"]
+    free = FreeSpace(points, static_masks(masks, 5) & valid)
+    rng = np.random.default_rng(0)
+    a, b = 2, 10
+    T_ab = np.linalg.inv(cams[b]) @ cams[a]
+    right = free.violation(a, b, T_ab, rng)
+    off = []
+    for shift in ([0.4, 0.0, 0.0], [0.0, 0.0, 0.4]):  # sideways (along the floor), and along the view
+        wrong = T_ab.copy()
+        wrong[:3, 3] += T_ab[:3, :3] @ np.array(shift)
+        off.append(free.violation(a, b, wrong, rng))
+    assert right < 0.02 and off[0] > 0.05 and off[1] > 0.3, (right, off)

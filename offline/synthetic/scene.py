@@ -6,7 +6,8 @@ together they cover what the offline side meets in real clips:
   * ``blocks``: blocks beside a straight walk, a non-periodic floor, a camera arcing beside the robot;
   * ``steps``: the same with a step and a ramp;
   * ``tiles``: a tiled floor and a brick wall (periodic textures: optical flow aliases them by whole tiles);
-  * ``stairs``: stairs up and down, a ramp, pillars that pass in front of the robot, a wall close to the camera;
+  * ``stairs``: stairs up and down, a ramp, pillars that pass in front of the robot, a brick wall close to the
+    camera, on a tiled floor;
   * ``clutter``: many small objects, large textureless mats and a plain wall, the robot turning, a hand-held
     camera walking behind it and panning, and the light dimming mid-clip.
 The robot walks on the flat floor in every scene (the shipped policy is a flat-ground walker): the props stand
@@ -135,7 +136,8 @@ def scene_spec(name: str, seed: int, path_xy: np.ndarray | None = None) -> Scene
                                 Box("pillar0", (0.9, 0.9, 1.1), (0.12, 0.12, 1.1), rgba=(0.8, 0.78, 0.75, 1.0)),
                                 Box("pillar1", (2.7, -1.1, 1.1), (0.12, 0.12, 1.1), rgba=(0.8, 0.78, 0.75, 1.0)),
                                 Box("pillar2", (4.2, 1.0, 1.1), (0.12, 0.12, 1.1), rgba=(0.8, 0.78, 0.75, 1.0)),
-                                Box("near_wall", (-1.8, -2.3, 0.9), (0.05, 0.7, 0.9), texture="bricks")))
+                                Box("near_wall", (-1.8, -2.3, 0.9), (0.05, 0.7, 0.9), texture="bricks")),
+                         floor="tiles", floor_tile_m=2.4)  # 0.6 m tiles: a period other than the tiles scene's
     mats = [Box(f"mat{k}", (float(c[0]), float(c[1]), 0.0025), (0.75, 0.75, 0.0025), texture="plain")
             for k, c in enumerate(_clear_spots(rng, path_xy, 2, 1.3))]
     plain_wall = Box("plain_wall", (float(path_xy[:, 0].mean()), float(path_xy[:, 1].max()) + 2.8, 1.2),
