@@ -31,6 +31,10 @@ class ConsistencyConfig:
     change_ratio: float = 2.0  # ... and at least this many times it (inconsistent depth raises both)
     within_max: float = 0.01  # ... while each side agrees with itself: drifting depth is not a change
     min_segment: int = 3  # compared frames on each side of a change; a lone bad frame is an outlier
+    # the views do not hold together when the median pair violates more than this: the registration is wrong
+    # (or the depth is), whatever it reports. Every benchmark run measured 0-0.033 (exact, depth-, image-
+    # corrupted, five scenes); the collapsed registration of issue 22 (ATE 56 cm) 0.31
+    broken_level: float = 0.1
     seed: int = 0
 
 
@@ -40,6 +44,21 @@ class Consistency:
     violation: np.ndarray  # (F, F): fraction of frame i's tested points in front of frame j's surface
     changes: list[int] = field(default_factory=list)  # first frame after each detected change
     outliers: list[int] = field(default_factory=list)  # frames at odds with the others (e.g. a missed mask)
+
+    @property
+    def level(self) -> float:
+        """The median pair's violation (either way round, the larger), 0 with fewer than two frames."""
+        if len(self.frames) < 2:
+            return 0.0
+        return float(np.nanmedian(np.fmax(self.violation, self.violation.T)))
+
+    def frame_confidence(self) -> dict[int, float]:
+        """Per compared frame, 1 - its median violation against the others: how far the rest of the video
+        vouches for its pose (1: fully; NaN: no other frame's view overlaps it)."""
+        sym = np.fmax(self.violation, self.violation.T)
+        with np.errstate(all="ignore"):
+            med = [np.nanmedian(row) if np.isfinite(row).any() else np.nan for row in sym]
+        return {f: float(1.0 - m) for f, m in zip(self.frames, med)}
 
     def segments(self, n: int) -> list[tuple[int, int]]:
         """Inclusive [first, last] frame ranges the changes split 0..n-1 into."""

@@ -255,9 +255,15 @@ def reconstruct(inputs: Path, run: Path, opts: ReconstructOptions = ReconstructO
         if c.outliers:
             say(f"reconstruct: WARNING: frames at odds with the rest of the video (missed mask? bad depth?): "
                 f"{c.outliers}")
-        level = float(np.nanmedian(np.fmax(c.violation, c.violation.T))) if len(c.frames) > 1 else 0.0
+        level = c.level
+        holds = not level > opts.consistency.broken_level
+        if not holds:
+            say(f"reconstruct: WARNING: the registered views do not hold together (median free-space violation "
+                f"{level:.2f} > {opts.consistency.broken_level}): the camera poses or the depth are wrong, "
+                f"whatever the registration reports; do not trust the scene or the motion from this run")
         return {"scene_changes_between": changes, "outlier_frames": c.outliers, "median_violation": level,
-                "frames_compared": len(c.frames)}
+                "views_hold_together": holds, "frames_compared": len(c.frames),
+                "frame_confidence": {str(f): round(v, 4) for f, v in c.frame_confidence().items()}}
 
     _stage(run, "consistency", inp.files + [run / "registration.npz"], asdict(opts.consistency), do_consistency, say)
 

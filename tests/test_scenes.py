@@ -59,7 +59,7 @@ def test_each_scene_is_what_it_says(scene_bench):
 
 
 # exact inputs at 320x240, in the motion's world (the scale every later stage uses). Measured (ATE, Chamfer [cm],
-# scale [%], joint MAE [deg], root [cm]): tiles 0.69, 1.06, 0.18, 2.97, 1.9; stairs 0.73, 1.30, 0.62, 4.14, 3.1;
+# scale [%], joint MAE [deg], root [cm]): tiles 0.69, 1.06, 0.18, 2.97, 1.9; stairs 0.88, 0.96, 0.06, 2.70, 1.9;
 # clutter 0.78, 0.73, 0.18, 5.26, 1.2. The goals (ATE < 1, Chamfer < 1.5 cm, scale < 0.5 %, joint MAE
 # < 3 deg, root < 2 cm) are for 720p; here the small frames bound what the fit sees, so the joint, root and
 # scale bounds are looser
@@ -87,8 +87,8 @@ def test_exact_inputs(scene_bench, tmp_path):
 
 
 # corrupted inputs: the goals for them (ATE < 5 cm, Chamfer < 4 cm), the scene side only for the images.
-# But for ATE with corrupted depth, which misses the goal at this size on two scenes (measured ATE 1.9, 5.1, 6.4 cm
-# on tiles, stairs, clutter; Chamfer 2.1, 1.5, 1.5 cm): the camera drifts at the clip's ends while the mesh holds.
+# But for ATE with corrupted depth, which misses the goal at this size on clutter (measured ATE 1.9, 2.1, 6.4 cm
+# on tiles, stairs, clutter; Chamfer 2.1, 1.1, 1.5 cm): the camera drifts at the clip's ends while the mesh holds.
 # There the bound guards against a regression and is not the goal (README, Performance, the scenes table: the
 # 720p figures)
 ATE_M = {"default": 0.08}
