@@ -62,6 +62,12 @@ class EstimateConfig:
     track_inlier_frac: float = 0.5  # a fit below this does not seed the next frame
     retry_inlier_frac: float = 0.7  # a fit below this is retried from the last pose moved onto the points
     velocity_damping: float = 0.7  # fraction of the last velocity extrapolated into the next frame
+    # a track lost this many frames (no trusted fit: an occluder passed, the robot left the view) is sought
+    # afresh, as frame 0 is (headings, arm search), every reacquire_every frames until a fit is trusted again.
+    # Without it a pillar passing in front of the robot for 10 frames lost the rest of the clip (stairs, 720p:
+    # 37 of 144 frames bridged, root error 9 cm)
+    reacquire_after: int = 5
+    reacquire_every: int = 3
     fps: float | None = None  # default: the input video's
     refine_scale: bool = True  # measure the world's scale on the G1's known size (see world_scale)
     scale_frames: int = 24  # trusted frames sampled for it
@@ -158,15 +164,20 @@ class FrameSource:
         return self.alignment.apply(self.registration.frame_to_world(f, self.points_cam[f][sel]))
 
 
-def initial_fit(fitter: FrameFitter, model: PoseModel, pts: np.ndarray, cam: Camera, cfg: EstimateConfig
-                ) -> FrameFit:
+def initial_fit(fitter: FrameFitter, model: PoseModel, pts: np.ndarray, cam: Camera, cfg: EstimateConfig,
+                joints: np.ndarray | None = None) -> FrameFit:
     """Frame 0: the default pose placed over the points under ``init_headings`` headings, coarsely fitted;
     the ``init_keep`` best each get an arm search and an annealed refinement, and the lowest final cost wins
-    (a side view leaves front and back close after the coarse stage only)."""
+    (a side view leaves front and back close after the coarse stage only). joints: start from these joint
+    angles instead of the default pose's (a lost track: the last trusted ones; from the default stance a
+    walking robot's legs can settle twisted, 140 deg of hip yaw, and still fit the points)."""
     centre = np.median(pts, axis=0)
     coarse = []
     for k in range(cfg.init_headings):
         q0 = model.default_q(yaw=2 * np.pi * k / cfg.init_headings)
+        if joints is not None:
+            pos, quat, _ = model.split(q0)
+            q0 = model.q_from(pos, quat, joints)
         q0[0:2] = centre[0:2]  # the pelvis is over the middle of the standing robot
         coarse.append(fitter.fit(pts, cam, q0, iters=cfg.init_iters, robust_m=0.08, prior_scale=0.01))
     best: FrameFit | None = None
@@ -371,8 +382,11 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
     anchor: np.ndarray | None = None
     vel = np.zeros(model.nv)  # per-frame tangent velocity at the last trusted pose
     gap = 1
+    last_trusted = -1
+    reacquired_frames: list[int] = []
     with threadpool_limits(1, "blas"):  # tiny matrices: BLAS threads only contend (100x slower here)
         for f in range(T):
+            reacquired = False
             pts = thin(src.points(f), cfg.fit.voxel_m)
             npts[f] = len(pts)
             t0, c0 = time.perf_counter(), time.process_time()
@@ -389,6 +403,14 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
                     r2 = recover(init_fitter, model, pts, cam, last, last_sigma, cfg)
                     if r2.cost < r.cost:
                         r = r2
+                lost = f - last_trusted - 1
+                if not _trusted(r, cfg) and cfg.reacquire_after > 0 and lost >= cfg.reacquire_after and \
+                        (lost - cfg.reacquire_after) % max(1, cfg.reacquire_every) == 0:
+                    r3 = initial_fit(init_fitter, model, pts, cam, cfg, joints=model.split(q_all[last_trusted])[2]
+                                     if last_trusted >= 0 else None)
+                    if _trusted(r3, cfg):  # the track starts again here: no velocity from the lost pose
+                        r, reacquired = r3, True
+                        reacquired_frames.append(f)
             ms[f] = 1000.0 * (time.perf_counter() - t0)
             cpu_ms[f] = 1000.0 * (time.process_time() - c0)
             if r is None:
@@ -399,9 +421,13 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
                 group_cov[f] = _group_coverage(model, r.link_coverage)
                 ok[f] = _trusted(r, cfg)
                 # track on from any fit that still explains most of the points (trust decides bridging)
+                if ok[f]:
+                    last_trusted = f
                 if r.inlier_frac >= cfg.track_inlier_frac or last is None:
                     if last is None:
                         anchor = r.q  # frame 0's fit: the standing start pose
+                    elif reacquired:
+                        vel = np.zeros(model.nv)
                     else:
                         vel = model.difference(last, r.q) / gap
                     last, gap, last_sigma = r.q, 1, r.sigma
@@ -442,6 +468,7 @@ def estimate_motion(run_dir: Path, cfg: EstimateConfig = EstimateConfig(),
     summary = {
         "stage": "estimate-motion", "params": asdict(cfg), "fps": fps, "frames": T,
         "frames_trusted": int(ok.sum()), "frames_bridged": [int(i) for i in np.flatnonzero(~ok)],
+        "frames_reacquired": reacquired_frames,
         "group_frames_bridged": {n: int((~group_ok[:, g] & ok).sum()) for g, n in enumerate(model.group_names)},
         # the alignment's scale (the first frame's head height) is off by world_scale - 1: the whole fitted G1's
         # estimate reconciled with the alignment's, each weighted by its uncertainty (reconcile_scale)
