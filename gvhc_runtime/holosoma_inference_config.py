@@ -35,7 +35,7 @@ from pathlib import Path
 
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.foreign_terms import refuse_unmeasured
-from gvhc.runtime.holosoma_metadata import ONNX_IO, PHASE_FUNCS, TERMS
+from gvhc.runtime.holosoma_metadata import ONNX_IO, PHASE_FUNCS, TERMS, command_limits
 
 SOURCE_SUFFIX = " (holosoma_inference config)"  # ends a config's ``source``
 GROUP = "actor_obs"
@@ -172,15 +172,7 @@ def _observations(data: dict, n: int, where: str) -> list[dict]:
 
 def _command(meta: dict[str, str], onnx: Path) -> dict | None:
     ranges = _metadata_list(meta, "command_ranges", onnx)
-    if ranges is None:
-        return None
-    axes = ("lin_vel_x", "lin_vel_y", "ang_vel_yaw")
-    ok = isinstance(ranges, dict) and all(
-        isinstance(ranges.get(a), list) and len(ranges[a]) == 2 and ranges[a][0] <= ranges[a][1] for a in axes)
-    if not ok:
-        raise ConfigError(f"{onnx}: metadata 'command_ranges' {json.dumps(ranges)[:120]}: expected "
-                          f"{', '.join(axes)} as [lo, hi] each")
-    return {"min": [float(ranges[a][0]) for a in axes], "max": [float(ranges[a][1]) for a in axes]}
+    return None if ranges is None else command_limits(ranges, str(onnx))
 
 
 def inference_policy_config(path: str | Path, data: dict, onnx_path: str | Path, meta: dict[str, str]) -> dict:

@@ -211,8 +211,12 @@ def _command(meta: dict[str, str], where: str) -> dict | None:
     if "command_ranges" not in meta:
         return None
     ranges = _json(meta, "command_ranges", where)
-    if ranges is None:
-        return None
+    return None if ranges is None else command_limits(ranges, where)
+
+
+def command_limits(ranges: object, where: str) -> dict:
+    """The policy config's command ``{"min", "max"}`` (vx, vy, wz) from holosoma's parsed 'command_ranges'
+    metadata, or an error naming what is wrong with it."""
     axes = ("lin_vel_x", "lin_vel_y", "ang_vel_yaw")
     ok = isinstance(ranges, dict) and all(
         isinstance(ranges.get(a), list) and len(ranges[a]) == 2 and ranges[a][0] <= ranges[a][1] for a in axes)
