@@ -2,15 +2,19 @@
 (`make setup-mjlab`); `gvhc train RUN --engine mjlab` calls it, and so does scripts/mjlab_fixtures.py.
 
 The task is mjlab's own `Mjlab-Tracking-Flat-Unitree-G1-No-State-Estimation` (observations a G1 measures:
-no base linear velocity, no anchor position), on a plane, with mjlab's G1 actuators and domain
-randomisation. mjlab's runner writes its checkpoints and TensorBoard logs under OUT/logs and, at each
-save, an ONNX with its metadata: OUT/policy.onnx is the last one, the file `gvhc run` reads as it is.
+no base linear velocity, no anchor position) with mjlab's G1 actuators. With --task (OUT/mjlab/task.json,
+written by `gvhc train --engine mjlab`) it becomes the GVHC task (scripts/mjlab_gvhc_task.py): the run's
+height field as the terrain (else mjlab's plane) and the CPU environment's domain randomisation; what mjlab
+compiled and registered is written to OUT/mjlab_env.json. Without --task: mjlab's plane and randomisation.
+mjlab's runner writes its checkpoints and TensorBoard logs under OUT/logs and, at each save, an ONNX with its
+metadata: OUT/policy.onnx is the last one, the file `gvhc run` reads as it is.
 One line per iteration on stdout: `iteration I/N  steps/s S  reward R  eta E s`.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import time
@@ -28,9 +32,15 @@ TASK = "Mjlab-Tracking-Flat-Unitree-G1-No-State-Estimation"
 VELOCITY_TASK = "Mjlab-Velocity-Flat-Unitree-G1"  # its actor observes base_lin_vel: a simulation-only policy
 
 
-def make_env(motion: Path | None, num_envs: int, play: bool, device: str, task: str = TASK) -> ManagerBasedRlEnv:
-    """mjlab's env of ``task``; motion: the tracking task's motion file (None for the velocity task)."""
+def make_env(motion: Path | None, num_envs: int, play: bool, device: str, task: str = TASK,
+             task_file: Path | None = None) -> ManagerBasedRlEnv:
+    """mjlab's env of ``task``; motion: the tracking task's motion file (None for the velocity task);
+    task_file: the GVHC task's terrain and randomisation (scripts/mjlab_gvhc_task.py), None for mjlab's own."""
     cfg = load_env_cfg(task, play=play)
+    if task_file is not None:
+        from mjlab_gvhc_task import apply_task
+
+        print(f"terrain in mjlab: {apply_task(cfg, task_file)}", flush=True)
     if play:
         # mjlab's anchor term reads the true torso pose and its joint_pos term the encoders, with a startup
         # bias of up to 0.01 rad: a robot has only its encoders, so a recorded play runs without that bias
@@ -42,11 +52,23 @@ def make_env(motion: Path | None, num_envs: int, play: bool, device: str, task: 
 
 
 def train(motion: Path | None, out: Path, iterations: int, num_envs: int, seed: int, *, device: str = "cpu",
-          resume: Path | None = None, max_minutes: float | None = None, task: str = TASK):
+          resume: Path | None = None, max_minutes: float | None = None, task: str = TASK,
+          task_file: Path | None = None):
     """Train, save, and copy the last exported ONNX to OUT/policy.onnx; returns (that path, the inference
     policy)."""
     torch.manual_seed(seed)
-    env = make_env(motion, num_envs, play=False, device=device, task=task)
+    env = make_env(motion, num_envs, play=False, device=device, task=task, task_file=task_file)
+    if task_file is not None:
+        from mjlab_gvhc_task import describe_env
+
+        out.mkdir(parents=True, exist_ok=True)
+        info = describe_env(env)
+        (out / "mjlab_env.json").write_text(json.dumps(info, indent=2, default=str) + "\n")
+        t = info["terrain"]
+        shapes = ", ".join(f"{h['nrow']}x{h['ncol']} z {h['z_min']:.3f}..{h['z_max']:.3f} m" for h in t["hfields"])
+        print(f"terrain compiled: {len(t['hfields'])} height field geom(s) ({shapes or 'none'}), planes "
+              f"{t['planes']}, env origins {t['env_origins'] if len(t['env_origins']) <= 2 else len(t['env_origins'])}"
+              f"; randomisation terms {sorted(info['events'])}", flush=True)
     rl = load_rl_cfg(task)
     rl.max_iterations = iterations
     rl.seed = seed
@@ -96,9 +118,10 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--resume", type=Path, help="a checkpoint (model_*.pt) to continue from")
     ap.add_argument("--max-minutes", type=float)
+    ap.add_argument("--task", type=Path, help="the GVHC task file (task.json: terrain, randomisation)")
     a = ap.parse_args()
     onnx, _ = train(a.motion, a.out, a.iterations, a.num_envs, a.seed, device=a.device, resume=a.resume,
-                    max_minutes=a.max_minutes)
+                    max_minutes=a.max_minutes, task_file=a.task)
     print(f"wrote {onnx}", flush=True)
 
 

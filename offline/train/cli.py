@@ -30,18 +30,22 @@ def _train_mjlab(a: argparse.Namespace) -> int:
     from gvhc.offline.train.mjlab_engine import evaluate_in_run_scene, train_mjlab
     from gvhc.runtime.errors import ConfigError
 
-    unsupported = [f for f, v in (("--threads", a.threads), ("--config", a.config), ("--reference", a.reference),
-                                  ("--scene", a.scene)) if v is not None]
+    unsupported = [f for f, v in (("--threads", a.threads), ("--config", a.config), ("--reference", a.reference))
+                   if v is not None]
     if unsupported:
         raise ConfigError(f"--engine mjlab: {', '.join(unsupported)} not taken (mjlab's task trains RUN_DIR/"
-                          f"reference.npz on a plane, with its own G1 actuators and settings)")
+                          f"reference.npz with its own G1 actuators and settings, the CPU environment's "
+                          f"randomisation and the scene's height field)")
+    if a.flat and a.scene:
+        raise ConfigError("--flat and --scene: give one (--flat trains on mjlab's plane)")
+    scene = None if a.flat else (a.scene if a.scene else "auto")
     out = a.out or a.run_dir / "train_mjlab"
     onnx = train_mjlab(a.run_dir, out, iterations=a.iterations, num_envs=a.num_envs,
                        seed=a.seed if a.seed is not None else 1, gpus=a.gpus, max_minutes=a.max_minutes,
-                       resume=a.resume, say=lambda m: print(m, file=sys.stderr, flush=True))
+                       resume=a.resume, scene=scene, say=lambda m: print(m, file=sys.stderr, flush=True))
     print(f"wrote {onnx}: gvhc run --policy {onnx}")
-    r = evaluate_in_run_scene(onnx, a.run_dir, out)
-    where = f"in {r['scene']}" if r["scene"] else "on flat ground (the run has no scene)"
+    r = evaluate_in_run_scene(onnx, a.run_dir, out, scene)
+    where = f"in {r['scene']}" if r["scene"] else f"on flat ground ({'--flat' if a.flat else 'the run has no scene'})"
     print(f"evaluated {where}: {'kept the G1 up' if r['kept_up'] else 'did not keep the G1 up'} over "
           f"{r['policy_steps_tracked']}/{r['frames']} frames; joint error {r['joint_error_deg_mean']:.1f} deg mean, "
           f"pelvis {100 * r['pelvis_position_error_m_mean']:.1f} cm mean ({out / 'eval' / 'eval.json'})")
