@@ -8,6 +8,7 @@ metadata has no experiment_config; gvhc/runtime/holosoma_inference_config.py). T
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from pathlib import Path
 
@@ -172,3 +173,36 @@ def write_shipped_style(dir: Path, robot, *, weight: float = 0.0, history: int =
     path = dir / f"g1_29dof_loco{suffix}"
     path.write_text(json.dumps(cfg, indent=1) if suffix == ".json" else yaml.safe_dump(cfg, sort_keys=False))
     return onnx_path, path
+
+
+def reference_obs(states, commands, actions, default, *, history: int, clip: float | None = None) -> list[np.ndarray]:
+    """holosoma's actor_obs for each step at 50 Hz, written from its documented processing (not the runtime's
+    code): each term scaled, then clipped to +-clip (the export's training side; holosoma_inference, clip None,
+    never clips)."""
+    step = 2 * math.pi * 0.02 / GAIT_PERIOD
+    phase, still = np.array([0.0, math.pi]), False
+    buffers: dict[str, list[np.ndarray]] = {name: [] for name in LOCO_TERMS}
+    out = []
+    for s, cmd, last in zip(states, commands, actions):
+        phase = np.fmod(phase + step + math.pi, 2 * math.pi) - math.pi
+        if np.linalg.norm(cmd[:2]) < 0.01 and abs(cmd[2]) < 0.01:
+            phase, still = np.full(2, math.pi), True
+        elif still:
+            phase, still = np.array([0.0, math.pi]), False
+        w, x, y, z = s.quat_wxyz
+        rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        raw = {"base_ang_vel": s.gyro, "projected_gravity": rot.T @ np.array([0.0, 0.0, -1.0]),
+               "command_lin_vel": cmd[:2], "command_ang_vel": cmd[2:3], "dof_pos": s.q - default, "dof_vel": s.dq,
+               "actions": last, "sin_phase": np.sin(phase), "cos_phase": np.cos(phase)}
+        parts = []
+        for name in sorted(LOCO_TERMS):
+            buf = buffers[name]
+            scaled = raw[name] * LOCO_TERMS[name][1]
+            buf.append(scaled if clip is None else np.clip(scaled, -clip, clip))
+            del buf[:-history]
+            pad = [np.zeros_like(buf[0])] * (history - len(buf))
+            parts.append(np.concatenate(pad + buf))
+        out.append(np.concatenate(parts))
+    return out

@@ -8,7 +8,6 @@ the two feet's gait clocks)."""
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 
@@ -22,7 +21,7 @@ from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.observations import ObsContext
 from gvhc.runtime.records import RobotState
 from tests.conftest import ROOT
-from tests.holosoma_fixture import ACTION_SCALE, GAIT_PERIOD, LOCO_TERMS, ort_action, write_shipped_style
+from tests.holosoma_fixture import ACTION_SCALE, GAIT_PERIOD, ort_action, reference_obs, write_shipped_style
 
 
 def test_the_config_and_the_metadata_are_the_contract(tmp_path, g1_cfg):
@@ -56,35 +55,6 @@ def test_the_config_and_the_metadata_are_the_contract(tmp_path, g1_cfg):
     assert c2.kp == [10.0] * 29 and c2.kd == [1.0] * 29
 
 
-def _reference_obs(states, commands, actions, default, *, history: int) -> list[np.ndarray]:
-    """holosoma_inference's actor_obs for each step, from its documented processing (not the runtime's code)."""
-    step = 2 * math.pi / (50.0 * GAIT_PERIOD)
-    phase, still = np.array([0.0, math.pi]), False
-    buffers: dict[str, list[np.ndarray]] = {name: [] for name in LOCO_TERMS}
-    out = []
-    for s, cmd, last in zip(states, commands, actions):
-        phase = np.fmod(phase + step + math.pi, 2 * math.pi) - math.pi
-        if np.linalg.norm(cmd[:2]) < 0.01 and abs(cmd[2]) < 0.01:
-            phase, still = np.full(2, math.pi), True
-        elif still:
-            phase, still = np.array([0.0, math.pi]), False
-        w, x, y, z = s.quat_wxyz
-        rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-        raw = {"base_ang_vel": s.gyro, "projected_gravity": rot.T @ np.array([0.0, 0.0, -1.0]),
-               "command_lin_vel": cmd[:2], "command_ang_vel": cmd[2:3], "dof_pos": s.q - default, "dof_vel": s.dq,
-               "actions": last, "sin_phase": np.sin(phase), "cos_phase": np.cos(phase)}
-        parts = []
-        for name in sorted(LOCO_TERMS):
-            buf = buffers[name]
-            buf.append(raw[name] * LOCO_TERMS[name][1])  # scaled, never clipped
-            del buf[:-history]
-            parts.append(np.concatenate([np.zeros_like(buf[0])] * (history - len(buf)) + buf))
-        out.append(np.concatenate(parts))
-    return out
-
-
 def test_the_runtime_builds_holosoma_inferences_observation(tmp_path, g1_cfg):
     history = 3
     onnx, cfg_path = write_shipped_style(tmp_path, g1_cfg, weight=0.3, history=history)
@@ -106,7 +76,7 @@ def test_the_runtime_builds_holosoma_inferences_observation(tmp_path, g1_cfg):
         built.append(obs)
         last = policy.act(obs)
         np.testing.assert_allclose(last, ort_action(onnx, obs), rtol=1e-5, atol=1e-6)
-    want = _reference_obs(states, commands, actions, g1_cfg.q_default, history=history)
+    want = reference_obs(states, commands, actions, g1_cfg.q_default, history=history)
     for k, (got, ref) in enumerate(zip(built, want)):
         np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5, err_msg=f"step {k}")
 
