@@ -14,6 +14,7 @@ headline figures again in the motion's world (``motion_world``: the scale every 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -159,13 +160,21 @@ MOTION_WORLD_KEYS = ("ate_m", "scale_err_rel", "scale_err_centres_rel", "chamfer
                      "chamfer_path_region_m", "fscore_5cm_path_region")
 
 
+@dataclass(frozen=True, slots=True)
 class _SceneTruth:
-    """What one evaluation compares against, computed once: the true cameras, the registration, the mesh's
-    surface samples (in its own world) and the true surface the pipeline meant to cover."""
+    """What one evaluation compares against, computed once: the true cameras (T, 4, 4), the registration's
+    T_cam_world (T, 4, 4), the mesh's surface samples in its own world (accuracy: v (N, 3); completeness:
+    dense (M, 3)), the true surface the pipeline meant to cover (truth, truth_path (K, 3)), the props and the
+    true metres per registration unit."""
 
-    def __init__(self, cams_gt, T, v, dense, truth, truth_path, props, s_true) -> None:
-        self.cams_gt, self.T, self.v, self.dense = cams_gt, T, v, dense
-        self.truth, self.truth_path, self.props, self.s_true = truth, truth_path, props, s_true
+    cams_gt: np.ndarray
+    T: np.ndarray
+    v: np.ndarray
+    dense: np.ndarray
+    truth: np.ndarray
+    truth_path: np.ndarray
+    props: list[dict]
+    s_true: float
 
     def _mesh(self, s: float, R_: np.ndarray, t_: np.ndarray, truth: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, float]:
