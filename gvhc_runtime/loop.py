@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from gvhc.runtime.contracts import Bridge, Decision, Machine, Operator, Safety, TickLog, Verdict
-from gvhc.runtime.spatial import tilt_angle
+from gvhc.runtime.spatial import tilt_angles
 from gvhc.runtime.records import NO_STEP_INFO, JointCommand, Mode, RobotState, StepInfo
 
 
@@ -72,9 +72,9 @@ class LoopStats:
     compute_s: np.ndarray = field(init=False)
     policy_tick: np.ndarray = field(init=False)
     mode: np.ndarray = field(init=False)
-    base_z: np.ndarray = field(init=False)
-    tilt: np.ndarray = field(init=False)
-    fwd_speed: np.ndarray = field(init=False)
+    # (n, 10) per tick: the simulator's base pose pos_w (3), quat_wxyz (4), lin_vel_b (3), or only the
+    # IMU's orientation (NaN elsewhere) where there is no ground truth; one copy per tick, read at the end
+    pose: np.ndarray = field(init=False)
     ticks: int = 0
     first_tick_wall: float | None = None  # time.time() at the first tick, for start-up measurements
     wall_s: float = 0.0  # wall-clock seconds the loop ran
@@ -91,9 +91,22 @@ class LoopStats:
         self.compute_s = np.zeros(self.n)
         self.policy_tick = np.zeros(self.n, dtype=bool)
         self.mode = np.zeros(self.n, dtype=np.int8)
-        self.base_z = np.full(self.n, np.nan)
-        self.tilt = np.full(self.n, np.nan)
-        self.fwd_speed = np.full(self.n, np.nan)
+        self.pose = np.full((self.n, 10), np.nan)
+
+    @property
+    def base_z(self) -> np.ndarray:
+        """(n,) pelvis height [m] (NaN without ground truth)."""
+        return self.pose[:, 2]
+
+    @property
+    def fwd_speed(self) -> np.ndarray:
+        """(n,) pelvis forward speed in its own frame [m/s] (NaN without ground truth)."""
+        return self.pose[:, 7]
+
+    @property
+    def tilt(self) -> np.ndarray:
+        """(n,) angle of the pelvis (or, without ground truth, the IMU) from upright [rad]."""
+        return tilt_angles(self.pose[:, 3:7])
 
 
 class _Merged:
@@ -362,11 +375,9 @@ class Runtime:
         st.policy_tick[i] = ran
         st.mode[i] = int(self.machine.mode)
         if gt is not None:
-            st.base_z[i] = gt.pos_w[2]
-            st.tilt[i] = tilt_angle(gt.quat_wxyz)
-            st.fwd_speed[i] = gt.lin_vel_b[0]
+            np.concatenate((gt.pos_w, gt.quat_wxyz, gt.lin_vel_b), out=st.pose[i])
         else:
-            st.tilt[i] = tilt_angle(state.quat_wxyz)
+            st.pose[i, 3:7] = state.quat_wxyz
         st.ticks = i + 1
 
     def _run_monitors(self, t: float) -> None:
@@ -423,7 +434,7 @@ class Runtime:
         judged = (st.mode[:n] == int(Mode.STAND)) | run
         if self._forced_at_tick is not None:
             judged[self._forced_at_tick:] = True
-        fell = bool(np.any(st.tilt[:n][judged] > self.fall_tilt_rad))
+        fell = bool(np.any(st.tilt[:n][judged] > self.fall_tilt_rad))  # NaN (no orientation) is no fall
         if has_gt:
             fell = fell or bool(np.any(z[judged] < self.fall_height_m))
         speed = st.fwd_speed[:n][run]

@@ -85,6 +85,13 @@ def tilt_angle(quat_wxyz: np.ndarray) -> float:
     return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y) / n2)))
 
 
+def tilt_angles(quat_wxyz: np.ndarray) -> np.ndarray:
+    """(...,) ``tilt_angle`` of each orientation (..., 4), which need not be unit; NaN stays NaN."""
+    q2 = quat_wxyz * quat_wxyz
+    n2 = np.maximum(q2.sum(axis=-1), 1e-12)
+    return np.arccos(np.clip(1.0 - 2.0 * (q2[..., 1] + q2[..., 2]) / n2, -1.0, 1.0))
+
+
 def tilt(quat_wxyz: np.ndarray) -> np.ndarray:
     """(...,) the same angle [rad] for unit orientations (..., 4)."""
     x, y = quat_wxyz[..., 1], quat_wxyz[..., 2]

@@ -38,6 +38,7 @@ class TargetRateLimit:
         self._over = np.empty(cfg.n, dtype=bool)
         self._driven = np.empty(cfg.n, dtype=bool)
         self._names = MaskNames(cfg)
+        self.version = 0  # counts ``sent`` calls: a memory of the last target is valid only while it holds
 
     def reference(self, state: RobotState, out: np.ndarray) -> np.ndarray:
         """(n,) where each target steps from: the last sent target where it was driven, else the measured q."""
@@ -64,6 +65,7 @@ class TargetRateLimit:
 
     def sent(self, cmd: JointCommand) -> None:
         """Remember what finally went out (after every other rule)."""
+        self.version += 1
         np.copyto(self._prev_q, cmd.q)
         self.all_driven = min_of(cmd.kp) > 0.0
         if self.all_driven:
@@ -272,3 +274,79 @@ class QuickCommandCheck:
         torque_needed = not (rate and vel and torque)
         # the joint-limit clamp runs whenever the torque clamp does (a changed dq can make it move q)
         return not rate, not vel, torque_needed, torque_needed or not limit
+
+
+class RepeatedCommand:
+    """The common tick between policy steps: the controller hands over, to the bit, the command it handed
+    over last tick, which the rules judged then. Of the four rules only the torque clamp reads the state, so
+    only the torque at the current state needs computing (~9 numpy calls instead of ~20).
+
+    Exact, not approximate: a repeat is taken only when the last tick's rules found nothing, or only the
+    joint-limit clamp (which depends on the target alone) and the rate limit would pass the raw target again
+    from what that clamp sent; the layer's last-sent memory must be the one left by that tick
+    (``TargetRateLimit.version``). Anything else (a different or non-finite command, a torque row that no
+    longer passes, a damping in between) goes through the rules in full."""
+
+    def __init__(self, cfg: RobotConfig, rate: TargetRateLimit) -> None:
+        n = cfg.n
+        self._rate = rate
+        shrink = 1.0 - 1e-12  # the quick check's bounds, so a repeat passes exactly what it would pass
+        self._effort = cfg.effort_limit * shrink
+        self._max_step = cfg.safety.max_target_step_rad * shrink
+        self._raw = np.empty((5, n))  # the controller's command as the last full judgement received it
+        self._sent = np.empty((5, n))  # what that judgement sent
+        self._verdicts: tuple[Verdict, ...] = ()
+        self._valid = False
+        self._version = -1
+        self._same = np.empty((5, n), dtype=bool)
+        self._d = np.empty((2, n))
+        self._tau = np.empty(n)
+        self._step = np.empty(n)
+        self._ok = np.empty(n, dtype=bool)
+
+    def start(self, cmd: JointCommand) -> None:
+        """The rules are about to judge ``cmd`` in full: keep it as it came."""
+        self._valid = False
+        if cmd.packed is not None:
+            np.copyto(self._raw, cmd.packed)
+
+    def remember(self, cmd: JointCommand, verdicts: list[Verdict]) -> None:
+        """After the rules (and ``TargetRateLimit.sent``): may the next tick repeat this judgement?"""
+        self._valid = False
+        if cmd.packed is None:
+            return
+        if verdicts:
+            if len(verdicts) != 1 or verdicts[0].code != "joint_limit":
+                return
+            # the rate limit steps from what the clamp sent: the raw target must pass it from there
+            raw = self._raw
+            np.subtract(raw[0], cmd.q, out=self._step)
+            np.abs(self._step, out=self._step)
+            np.multiply(self._step, np.greater(raw[3], 0.0, out=self._ok), out=self._step)
+            if not max_of(self._step) <= self._max_step:
+                return
+        np.copyto(self._sent, cmd.packed)
+        self._verdicts = tuple(verdicts)
+        self._version = self._rate.version
+        self._valid = True
+
+    def repeat(self, state: RobotState, cmd: JointCommand) -> tuple[Verdict, ...] | None:
+        """The last judgement's verdicts, with ``cmd`` made what it sent, when this is a repeat whose torque
+        at ``state`` passes; None: the rules must judge it."""
+        if not self._valid or self._version != self._rate.version or cmd.packed is None or state.qdq is None:
+            return None
+        raw = self._raw
+        if not all_true(np.equal(cmd.packed, raw, out=self._same).ravel()):
+            return None
+        # the torque row of QuickCommandCheck, operation for operation
+        d, tau = self._d, self._tau
+        np.subtract(raw[0:2], state.qdq, out=d)
+        np.multiply(d, raw[3:5], out=d)
+        np.add(d[0], d[1], out=tau)
+        np.add(tau, raw[2], out=tau)
+        np.abs(tau, out=tau)
+        if not all_true(np.less_equal(tau, self._effort, out=self._ok)):
+            return None
+        if self._verdicts:
+            np.copyto(cmd.packed, self._sent)
+        return self._verdicts

@@ -7,7 +7,9 @@ may replace it by damping. Nothing is changed silently: every change is a Verdic
 
 Both answer with a ``Decision`` (what was found, which mode the machine must take now) and work in place
 on the loop's one command buffer. The common tick (nothing to report) takes a fast path each
-(``QuickStateCheck``, ``QuickCommandCheck``); only when it says "maybe" do the named rules run.
+(``QuickStateCheck``, ``QuickCommandCheck``); only when it says "maybe" do the named rules run. Between
+policy steps the controller repeats its command: ``RepeatedCommand`` then reuses the last judgement and
+computes only the torque at the new state.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ import numpy as np
 from gvhc.runtime.records import JointCommand, Mode, RobotState
 from gvhc.robot.config import RobotConfig
 from gvhc.runtime.small_arrays import min_of
-from gvhc.safety.command_rules import JointLimitClamp, QuickCommandCheck, TargetRateLimit, TorqueClamp, VelocityClamp
+from gvhc.safety.command_rules import (JointLimitClamp, QuickCommandCheck, RepeatedCommand, TargetRateLimit, TorqueClamp,
+                                       VelocityClamp)
 from gvhc.safety.state_rules import FallDetector, QuickStateCheck, StateSanity, StreamCheck, Watchdog
 from gvhc.safety.verdict import CLEAR, Decision, Level, Verdict, decide
 
@@ -53,6 +56,8 @@ class SafetyLayer:
         self._torque = TorqueClamp(cfg)
         self._rules: list[CommandRule] = [self._rate, VelocityClamp(cfg), self._torque, JointLimitClamp(cfg)]
         self._quick_cmd = QuickCommandCheck(cfg, self._rate)
+        self._repeat = RepeatedCommand(cfg, self._rate)
+        self._repeated_decision: Decision | None = None
         self.model_rules = list(model_rules or [])
         for rule in self.model_rules:
             bind = getattr(rule, "bind_rate_reference", None)
@@ -127,27 +132,18 @@ class SafetyLayer:
 
     def filter(self, state: RobotState, cmd: JointCommand, mode: Mode = Mode.RUN) -> Decision:
         """Make ``cmd`` (in place) a command that may be sent; say what was changed and what to force."""
-        if self._quick_cmd.ok(state, cmd):
-            verdicts: list[Verdict] = []
+        repeated = self._repeat.repeat(state, cmd)
+        if repeated is not None:  # last tick's command again, judged then; its torque passes now
+            if not self.model_rules:
+                return self._repeat_decision(repeated)
+            verdicts = list(repeated)
         else:
-            bad = None
-            if self._quick_cmd.compared:  # it found the command finite with gains >= 0: only a limit failed
-                pass
-            elif not cmd.is_finite():
-                bad = Verdict(Level.DAMP, "nan_command", "controller produced NaN or inf")
-            elif min_of(cmd.kp) < 0.0 or min_of(cmd.kd) < 0.0:
-                bad = Verdict(Level.DAMP, "negative_gain", "controller produced a negative kp or kd")
-            if bad is not None:
-                self.damp_into(state, cmd)
-                extra = self._torque.apply(state, cmd)
-                self._rate.sent(cmd)
-                return decide((bad,) if extra is None else (bad, extra))
-            verdicts = []
-            for rule, use in zip(self._rules, self._quick_cmd.rules_needed()):
-                if use:
-                    v = rule.apply(state, cmd)
-                    if v is not None:
-                        verdicts.append(v)
+            self._repeat.start(cmd)
+            judged = self._command_rules(state, cmd)
+            if isinstance(judged, Decision):  # not a command at all: damped
+                return judged
+            verdicts = judged
+        n_rules = len(verdicts)
         for rule in self.model_rules:
             v = rule.check(state, cmd, mode)
             if v is not None:
@@ -155,6 +151,43 @@ class SafetyLayer:
                 if v.level >= Level.DAMP:
                     self.damp_into(state, cmd)
                     self._torque.apply(state, cmd)
-                    break
-        self._rate.sent(cmd)
+                    self._rate.sent(cmd)
+                    return decide(tuple(verdicts))
+        if repeated is None:
+            self._rate.sent(cmd)
+            self._repeat.remember(cmd, verdicts[:n_rules])
+        elif len(verdicts) == n_rules:
+            return self._repeat_decision(repeated)
         return decide(tuple(verdicts)) if verdicts else CLEAR
+
+    def _repeat_decision(self, verdicts: tuple[Verdict, ...]) -> Decision:
+        if not verdicts:
+            return CLEAR
+        if self._repeated_decision is None or self._repeated_decision.verdicts is not verdicts:
+            self._repeated_decision = decide(verdicts)
+        return self._repeated_decision
+
+    def _command_rules(self, state: RobotState, cmd: JointCommand) -> list[Verdict] | Decision:
+        """The four command rules on ``cmd`` in place (the quick check first): their verdicts, or the
+        Decision that damped a command that is no command (NaN, a negative gain)."""
+        if self._quick_cmd.ok(state, cmd):
+            return []
+        bad = None
+        if self._quick_cmd.compared:  # it found the command finite with gains >= 0: only a limit failed
+            pass
+        elif not cmd.is_finite():
+            bad = Verdict(Level.DAMP, "nan_command", "controller produced NaN or inf")
+        elif min_of(cmd.kp) < 0.0 or min_of(cmd.kd) < 0.0:
+            bad = Verdict(Level.DAMP, "negative_gain", "controller produced a negative kp or kd")
+        if bad is not None:
+            self.damp_into(state, cmd)
+            extra = self._torque.apply(state, cmd)
+            self._rate.sent(cmd)
+            return decide((bad,) if extra is None else (bad, extra))
+        verdicts = []
+        for rule, use in zip(self._rules, self._quick_cmd.rules_needed()):
+            if use:
+                v = rule.apply(state, cmd)
+                if v is not None:
+                    verdicts.append(v)
+        return verdicts
