@@ -32,6 +32,12 @@ def add_check_parser(sub) -> None:
                                      "(default: all; an unknown name lists the valid ones)")
     c.add_argument("--points", type=int, default=4, help="grid values per side of each swept factor")
     c.add_argument("--bisect", type=int, default=3, help="bisection rounds of the breaking-point search")
+    c.add_argument("--suite", choices=("sweep", "tour"), default="sweep",
+                   help="sweep: the factors above (default); tour: the published disturbance tour (60 s, 12 "
+                        "waypoints, punches to 600 N; robustness/tour.py), its figures beside the published ones")
+    c.add_argument("--runs", type=int, default=16, help="--suite tour: tours, one seed each from --seed (default 16)")
+    c.add_argument("--tour-waypoints", type=int, default=12,
+                   help="--suite tour: waypoints, 5 s each (default 12, the published 60 s; fewer: a shorter tour)")
     c.set_defaults(func=cmd_check)
 
 
@@ -60,6 +66,10 @@ def cmd_check(a: argparse.Namespace) -> int:
     from gvhc.robustness.sweep import CheckPlan, run_check
     from gvhc.robustness.terrain import sample_scene
 
+    if a.suite == "tour":
+        from gvhc.robustness.tour_cli import cmd_tour
+
+        return cmd_tour(a, _preflight)
     _validate(a)
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     with_scene = a.scene is not None
