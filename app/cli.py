@@ -22,6 +22,9 @@ def build_parser() -> argparse.ArgumentParser:
     from gvhc.robustness.cli import add_check_parser  # argparse only; the check's own imports wait for its command
 
     add_check_parser(sub)
+    from gvhc.probe.cli import add_probe_parser
+
+    add_probe_parser(sub)
     from gvhc.offline.train.cli import add_train_parsers
 
     add_train_parsers(sub)

@@ -26,6 +26,9 @@ command (every leg motor stiff), never while the command in force is limp or dam
 While held, the accelerometer reads what an IMU on a held robot reads (+g, up, in its frame); MuJoCo's
 accelerometer would read free fall there (the base is put back in place after each step, not held by a
 force), so that reading is replaced. In free motion MuJoCo's accelerometer is the IMU's.
+
+The robot config's ``command_delay_s`` holds an accepted command that long before the motors take it, and its
+``sim_wiring`` (a test's perturbed robot) swaps or sign-flips motors behind the wire (bridges/command_path.py).
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from typing import Literal, NamedTuple, TextIO
 import mujoco
 import numpy as np
 
+from gvhc.bridges.command_path import CommandPath
 from gvhc.bridges.mujoco_bridge import MujocoBridge
 from gvhc.robot.mujoco_model import SimOptions
 from gvhc.bridges.remote import BUTTONS, RemoteState, encode_remote
@@ -356,13 +360,14 @@ class VirtualG1Stats:
 class VirtualG1:
     """robot: config; transport: an opened DDS or Zenoh transport; mode_machine: what it reports and
     requires; cmd_timeout_s: commands older than this -> zero torque. gantry: GantryMode (hang=False is
-    "none"), release_after_s: for "release-after". stderr: where the rate-limited reports go."""
+    "none"), release_after_s: for "release-after"; gantry_lift_m: the base hangs this much above its standing
+    height (0: the feet touch the floor). stderr: where the rate-limited reports go."""
 
     def __init__(self, robot: RobotConfig, transport: Transport, *, mode_machine: int | None = None,
                  cmd_timeout_s: float = 0.1, remote: ScriptedRemote | None = None, sim: SimOptions | None = None,
                  initial_pose: str = "default", status_path: Path | None = None, hang: bool = True,
                  gantry: GantryMode = "release-after", release_after_s: float = 2.5,
-                 stderr: TextIO | None = None) -> None:
+                 gantry_lift_m: float = 0.0, stderr: TextIO | None = None) -> None:
         self.robot = robot
         self.sim = MujocoBridge(robot, sim or SimOptions(), lockstep=True, initial_pose=initial_pose)  # type: ignore[arg-type]
         self._dt = float(self.sim.model.opt.timestep)
@@ -391,7 +396,15 @@ class VirtualG1:
         self._writers: dict[Hashable, WriterRecord] = {}
         self._commander: Hashable | None = None
         self._standing_in_force = False
+        if not 0.0 <= gantry_lift_m <= 1.0:
+            raise ConfigError(f"gantry lift {gantry_lift_m} m: expected 0 .. 1")
+        if gantry_lift_m > 0.0 and self.gantry.hanging:
+            # hung higher than standing: the feet swing free (a gantry for probing); lowered, it drops that far
+            self.sim.data.qpos[2] += gantry_lift_m
+            mujoco.mj_forward(self.sim.model, self.sim.data)
         self._hold = self.sim.data.qpos[:7].copy()
+        # the robot config's command_delay_s and sim_wiring between an accepted command and the motors
+        self._path = CommandPath(robot, 0.002)
         self._acc_held = self._held_specific_force()
 
     def _held_specific_force(self) -> np.ndarray:
@@ -458,7 +471,10 @@ class VirtualG1:
             self._refuse(rec, refusals, t)
             return
         self._check.neutralise_disabled(cmd)
-        self.sim.write(cmd)
+        if self._path.passthrough():
+            self.sim.write(cmd)
+        else:
+            self._path.push(cmd)
         self._standing_in_force = self.gantry.standing(cmd)
         self.gantry.commanded(self._standing_in_force, t)
         rec.applied += 1
@@ -492,6 +508,7 @@ class VirtualG1:
             return
         if t - st.last_command_t > self.cmd_timeout_s:
             self.sim.write(self._limp)
+            self._path.clear()
             self._standing_in_force = False
             st.zero_torque = True
             st.zero_torque_since_t = t
@@ -551,6 +568,9 @@ class VirtualG1:
                     st.max_lateness_s = max(st.max_lateness_s, late)
                 t = k * period
                 self._take_commands(t)
+                due = self._path.due()
+                if due is not None:
+                    self.sim.write(due)
                 self._watchdog(t)
                 self._lower_if_due(t)
                 self._advance(t)

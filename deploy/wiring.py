@@ -6,7 +6,9 @@ user gets; nothing patches the finished Runtime. The seams (ARCHITECTURE.md):
   wrap_bridge(parts) -> the bridge the loop talks to (the opened one stays ``Run.bridge`` and is closed);
   operators: operators, or factories of one from ``parts``, after the configured ones;
   log: a TickLog, or a factory of one from ``parts``, instead of the one ``--log`` / ``--live`` opens;
-  wrap_policy(policy) -> what RUN's policy controller calls (``act``, ``reset``, ``n_recurrent``, ...).
+  wrap_policy(policy) -> what RUN's policy controller calls (``act``, ``reset``, ``n_recurrent``, ...);
+  controllers: {Mode.STAND or Mode.RUN: factory(parts) -> Controller}: a tool's own controller for that mode
+    (gvhc probe's excitation); PASSIVE, DAMP and ESTOP stay the run's own.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc.runtime.contracts import Bridge, Operator, SimBridge, TickLog
+from gvhc.runtime.contracts import Bridge, Controller, Operator, SimBridge, TickLog
 from gvhc.runtime.errors import ConfigError
 from gvhc.runtime.loop import Runtime
 from gvhc.runtime.onnx_policy import OnnxPolicy
@@ -305,7 +307,8 @@ def _make_follower(opts: RunOptions, robot: RobotConfig, bridge, policy: OnnxPol
 
 def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None = None,
               operators: Sequence[OperatorSeam] = (), log: LogSeam | None = None,
-              wrap_policy: Callable[[OnnxPolicy], OnnxPolicy] | None = None) -> Run:
+              wrap_policy: Callable[[OnnxPolicy], OnnxPolicy] | None = None,
+              controllers: dict[Mode, Callable[[Parts], Controller]] | None = None) -> Run:
     """The run of ``opts`` (its defaults filled in by :func:`resolved`), with the seams of the module
     docstring."""
     from gvhc.controllers.damping import DampingController, PassiveController
@@ -347,8 +350,16 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
         raise ConfigError("build_run: a log seam and --log/--live together; the seam replaces the run's log")
     if opts.operator not in ("schedule", "remote", "keyboard", "zenoh"):
         raise ConfigError(f"--operator {opts.operator!r}: expected schedule, remote, keyboard or zenoh")
-    if opts.operator == "schedule" and any(m == Mode.RUN for _, m in schedule) and policy is None:
+    own = dict(controllers or {})
+    if set(own) - {Mode.STAND, Mode.RUN}:
+        raise ConfigError(f"build_run: controllers may replace STAND and RUN only, not "
+                          f"{sorted(m.name for m in set(own) - {Mode.STAND, Mode.RUN})}")
+    if opts.operator == "schedule" and any(m == Mode.RUN for _, m in schedule) and policy is None \
+            and Mode.RUN not in own:
         raise ConfigError("--schedule asks for run but no --policy was given")
+    if robot.sim_wiring is not None and opts.bridge == "mujoco":
+        raise ConfigError(f"robot {robot.name}: sim_wiring (swapped or flipped motors) is the virtual G1's "
+                          f"(gvhc sim-server --robot), not the in-process simulator's")
     bridge = _make_bridge(robot, opts, peer)
     if peer is not None and peer.name != "g1":
         print(f"peer {peer.name}: {peer.what}; accepting {peer.accepts()} (never a robot: loopback only)",
@@ -369,6 +380,9 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
             controllers[Mode.RUN] = policy_ctl
         stand = StandController(q_stand, kp, kd, robot.stand, opts.tick_dt)
         controllers[Mode.STAND] = stand
+        parts = Parts(robot, bridge, policy_ctl)
+        for mode, factory in own.items():
+            controllers[mode] = factory(parts)
         machine = ModeMachine(controllers)
         observe = opts.wire is not None and opts.wire.observe
         ops: list = []
@@ -425,8 +439,12 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
                                   rate_hz=w.preflight_rate_hz,
                                   realtime=opts.realtime, require_realtime=opts.require_realtime,
                                   print_fn=lambda m: print(m, file=sys.stderr))
-        parts = Parts(robot, bridge, policy_ctl)
         loop_bridge = wrap_bridge(parts) if wrap_bridge is not None else bridge
+        if opts.bridge == "mujoco" and robot.command_delay_s > 0:
+            from gvhc.bridges.command_path import DelayedCommands
+
+            # the robot's command delay in front of the simulator (a wire peer applies its own)
+            loop_bridge = DelayedCommands(loop_bridge, robot, opts.tick_dt)
         ops += [op(parts) if callable(op) and not hasattr(op, "poll") else op for op in operators]
         tick_log = None
         if log is not None:

@@ -37,7 +37,9 @@ class MjcfSource(_Strict):
 
 
 class JointSpec(_Strict):
-    """One motor slot. Limits in rad, rad/s, N m; armature in kg m^2 (reflected rotor inertia)."""
+    """One motor slot. Limits in rad, rad/s, N m; armature in kg m^2 (reflected rotor inertia); friction the
+    simulator adds to the joint: Coulomb [N m] (MuJoCo frictionloss) and viscous [N m s/rad] (joint damping),
+    0 for the nominal G1 (its MJCF has none), measured by ``gvhc probe``."""
 
     name: str
     motor: str
@@ -47,6 +49,8 @@ class JointSpec(_Strict):
     effort_limit: Annotated[float, Field(gt=0)]
     armature: Annotated[float, Field(ge=0)]
     default: float
+    coulomb_friction: Annotated[float, Field(ge=0)] = 0.0
+    viscous_friction: Annotated[float, Field(ge=0)] = 0.0
 
     @model_validator(mode="after")
     def _check_range(self) -> JointSpec:
@@ -101,6 +105,32 @@ class StandConfig(_Strict):
     max_jerk: Annotated[float, Field(gt=0)] = 10.0
 
 
+class SimWiring(_Strict):
+    """How a simulated robot's motors are wired against the config, for testing tools that must find out
+    (``gvhc probe``): only the virtual G1 (``gvhc sim-server``) applies it. ``swap``: pairs of joints whose
+    commands go to each other's motor (each encoder still reports its own joint); ``flip``: joints whose motor
+    receives its command negated (targets q, dq and torque: it moves the other way)."""
+
+    swap: list[tuple[str, str]] = []
+    flip: list[str] = []
+
+    @model_validator(mode="after")
+    def _check(self) -> SimWiring:
+        seen = [j for pair in self.swap for j in pair]
+        for a, b in self.swap:
+            if a == b:
+                raise ValueError(f"sim_wiring.swap: {a} is swapped with itself")
+        dup = sorted({j for j in seen if seen.count(j) > 1})
+        if dup:
+            raise ValueError(f"sim_wiring.swap: {dup} in more than one pair")
+        if len(set(self.flip)) != len(self.flip):
+            raise ValueError(f"sim_wiring.flip: a joint named twice in {self.flip}")
+        return self
+
+
+MAX_COMMAND_DELAY_S = 0.1
+
+
 class RobotConfig(_Strict):
     name: str
     mode_machine: int  # G1 robot type id echoed in LowCmd
@@ -114,6 +144,10 @@ class RobotConfig(_Strict):
     damping_kd: list[float]
     safety: SafetyConfig = SafetyConfig()
     stand: StandConfig = StandConfig()
+    # seconds between a command and the motors applying it that a simulator adds (the virtual G1 and the
+    # in-process bridge; 0: none), e.g. what ``gvhc probe`` measured on a robot beyond the simulator's own
+    command_delay_s: Annotated[float, Field(ge=0, le=MAX_COMMAND_DELAY_S)] = 0.0
+    sim_wiring: SimWiring | None = None  # the virtual G1's wiring faults (SimWiring); None: as configured
     source: Path | None = Field(default=None, exclude=True)
 
     @model_validator(mode="after")
@@ -133,6 +167,11 @@ class RobotConfig(_Strict):
         unknown = [j for j in self.locked_joints if j not in names]
         if unknown:
             raise ValueError(f"locked_joints: unknown joint names {unknown}; valid: the names under joints")
+        if self.sim_wiring is not None:
+            wired = [j for pair in self.sim_wiring.swap for j in pair] + list(self.sim_wiring.flip)
+            bad = [j for j in wired if j not in names]
+            if bad:
+                raise ValueError(f"sim_wiring: unknown joint names {bad}; valid: the names under joints")
         if "stand" not in self.gains:
             raise ValueError("gains: a 'stand' gain set is required")
         return self
@@ -182,6 +221,14 @@ class RobotConfig(_Strict):
         return self._arr("armature")
 
     @cached_property
+    def coulomb_friction(self) -> np.ndarray:
+        return self._arr("coulomb_friction")
+
+    @cached_property
+    def viscous_friction(self) -> np.ndarray:
+        return self._arr("viscous_friction")
+
+    @cached_property
     def q_default(self) -> np.ndarray:
         return self._arr("default")
 
@@ -226,11 +273,34 @@ def _merged(base: dict, over: dict) -> dict:
     return out
 
 
+def _apply_joint_overrides(path: Path, data: dict, overrides: object) -> dict:
+    """``joint_overrides: {joint name: {field: value}}`` of a file that extends another: those fields of those
+    joints replaced, the rest of the joints list as the base has it (a delta, e.g. gvhc probe's)."""
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{path}: joint_overrides: expected a mapping joint name -> {{field: value}}")
+    joints = data.get("joints")
+    if not isinstance(joints, list):
+        raise ConfigError(f"{path}: joint_overrides: the config it extends has no joints list")
+    by_name = {j.get("name"): i for i, j in enumerate(joints) if isinstance(j, dict)}
+    out = list(joints)
+    for name, fields in overrides.items():
+        if name not in by_name:
+            raise ConfigError(f"{path}: joint_overrides: unknown joint {name!r}; valid: {', '.join(map(str, by_name))}")
+        if not isinstance(fields, dict) or "name" in fields:
+            raise ConfigError(f"{path}: joint_overrides.{name}: expected a mapping of fields other than name")
+        out[by_name[name]] = {**out[by_name[name]], **fields}
+    return {**data, "joints": out}
+
+
 def _robot_data(path: Path, chain: tuple[Path, ...] = ()) -> dict:
-    """The YAML of a robot config with its ``extends: <robot name or .yaml path>`` chain resolved."""
+    """The YAML of a robot config with its ``extends: <robot name or .yaml path>`` chain resolved (and the
+    extending file's ``joint_overrides`` applied to the joints it inherits)."""
     data = load_yaml(path)
     base = data.pop("extends", None)
+    overrides = data.pop("joint_overrides", None)
     if base is None:
+        if overrides is not None:
+            raise ConfigError(f"{path}: joint_overrides needs extends: (the config whose joints it changes)")
         return data
     if not isinstance(base, str):
         raise ConfigError(f"{path}: extends: expected a robot name or a .yaml path, got {base!r}")
@@ -239,7 +309,8 @@ def _robot_data(path: Path, chain: tuple[Path, ...] = ()) -> dict:
         base_path = path.parent / base_path  # a path is relative to the file that names it
     if base_path.resolve() in {p.resolve() for p in chain + (path,)}:
         raise ConfigError(f"{path}: extends: {base!r} extends this file again (a cycle)")
-    return _merged(_robot_data(base_path, chain + (path,)), data)
+    merged = _merged(_robot_data(base_path, chain + (path,)), data)
+    return merged if overrides is None else _apply_joint_overrides(path, merged, overrides)
 
 
 def load_robot_config(name_or_path: str | Path) -> RobotConfig:

@@ -77,6 +77,8 @@ def build_spec(cfg: RobotConfig, opts: SimOptions) -> mujoco.MjSpec:
             spec.delete(js)
             continue
         js.armature = jc.armature * opts.armature_scale
+        js.frictionloss = jc.coulomb_friction
+        js.damping = [jc.viscous_friction, 0.0, 0.0]  # (linear, and two higher-order terms MuJoCo 4 adds)
         act = spec.add_actuator()
         act.name = f"motor_{jc.name}"
         act.target = jc.name

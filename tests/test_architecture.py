@@ -24,9 +24,10 @@ LAYERS: dict[str, tuple[str, frozenset[str]]] = {
     "replay": ("replay", frozenset({"runtime", "robot", "bridges"})),
     "deploy": ("deploy", frozenset({"runtime", "robot", "controllers", "safety", "bridges", "replay"})),
     "robustness": ("robustness", frozenset({"runtime", "robot", "controllers", "safety", "bridges", "deploy"})),
+    "probe": ("probe", frozenset({"runtime", "robot", "controllers", "safety", "bridges", "deploy"})),
     "offline": ("offline", frozenset({"runtime", "robot", "controllers", "safety", "bridges", "replay", "deploy"})),
     "app": ("app", frozenset({"runtime", "robot", "controllers", "safety", "bridges", "replay", "deploy",
-                              "robustness", "offline"})),
+                              "robustness", "probe", "offline"})),
 }
 BARE = {folder for folder in LAYERS} | {name for name, _ in LAYERS.values()}
 

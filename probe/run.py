@@ -1,0 +1,131 @@
+"""gvhc probe end to end: checks session, its replay and the checks; fit session, its replay and the fits;
+probe.json, probe.html and the robot-config delta."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from gvhc.deploy.host_stall import TIMING_CODES
+from gvhc.deploy.wiring import RunOptions
+from gvhc.probe.analysis import run_checks, run_fits
+from gvhc.probe.controllers import ExciteController, PulseController, save_recordings
+from gvhc.probe.inverse import BASE_MODELS
+from gvhc.probe.excitation import excite_plan, pulse_plan, select_joints
+from gvhc.probe.replay import replay
+from gvhc.probe.report import checks_dict, config_delta, fits_dict, html_page, wiring_lines, write_json
+from gvhc.probe.session import SessionResult, run_session
+from gvhc.robot.config import CONFIG_ROOT, load_robot_config, resolve_robot_path
+from gvhc.runtime.errors import ConfigError
+from gvhc.runtime.records import Mode
+
+STAND_S = 3.0  # the stand controller's move to the stand pose before the excitation (at least 2 s)
+
+
+@dataclass(frozen=True, slots=True)
+class ProbeOptions:
+    run: RunOptions  # robot, bridge, wire (armed)
+    out: Path
+    joints: str = "all"
+    config_out: Path | None = None  # default configs/robots/<name>_probed.yaml
+    gain_fraction: float = 0.5
+    amplitude_rad: float = 0.15
+    stop_on_wiring_fault: bool = False
+    retries: int = 2  # of a session a stall of this computer spoiled
+    base_model: str = "held"  # probe.inverse.BaseModel: how the gantry holds the pelvis
+    realtime: object | None = None  # RealtimeOptions, or None
+
+
+def _say(line: str) -> None:
+    print(f"gvhc probe: {line}", file=sys.stderr, flush=True)
+
+
+def _aborted(out: Path, data: dict, s: SessionResult, what: str) -> int:
+    data["aborted"] = {"session": what, "reason": s.aborted or s.exit_reason}
+    write_json(out / "probe.json", data)
+    _say(f"stopped in the {what} session: {data['aborted']['reason']}; nothing fitted (probe.json says why)")
+    return 1
+
+
+def _session(o: ProbeOptions, mode: Mode, controller, schedule: str, duration_s: float, rewire, what: str
+             ) -> SessionResult:
+    """A session, repeated (up to o.retries times) when its recording has a stall or a timing verdict ended it:
+    both are this computer's, not the robot's (the robot was damped or timed out to zero torque meanwhile)."""
+    for attempt in range(o.retries + 1):
+        s = run_session(o.run, mode, controller, schedule, duration_s, rewire=rewire, realtime=o.realtime)
+        why = s.gap_problem() if not s.aborted else (s.aborted if any(c in s.aborted for c in TIMING_CODES) else None)
+        if why is None or attempt == o.retries:
+            if why is not None and not s.aborted:
+                return SessionResult(s.recording, why, s.exit_reason, s.start_t)
+            return s
+        _say(f"{what} session again ({attempt + 1} of {o.retries}): {why}")
+    raise AssertionError("unreachable")
+
+
+def run_probe(o: ProbeOptions) -> int:
+    if o.run.bridge not in ("dds", "zenoh"):
+        raise ConfigError(f"gvhc probe --bridge {o.run.bridge}: the probe measures a robot behind the wire (dds, zenoh)")
+    if o.run.wire is None or not o.run.wire.arm:
+        raise ConfigError("gvhc probe: commanding the robot needs an explicit --arm (and the robot hanging)")
+    if not o.out.parent.is_dir():
+        raise ConfigError(f"--out {o.out}: its folder {o.out.parent} does not exist")
+    if o.base_model not in BASE_MODELS:
+        raise ConfigError(f"--base-model {o.base_model!r}: expected one of {', '.join(BASE_MODELS)}")
+    robot = load_robot_config(o.run.robot)
+    slots = select_joints(robot, o.joints)
+    pulses = pulse_plan(robot)
+    excite = excite_plan(robot, slots, gain_fraction=o.gain_fraction, amp_rad=o.amplitude_rad)
+    config_out = o.config_out or CONFIG_ROOT / "robots" / f"{robot.name}_probed.yaml"
+    if not config_out.parent.is_dir():
+        raise ConfigError(f"--config-out {config_out}: its folder {config_out.parent} does not exist")
+    o.out.mkdir(exist_ok=True)
+    tick = o.run.tick_dt
+    data: dict = {"robot": robot.name, "base_model": o.base_model, "joints": [robot.joint_names[i] for i in slots], "tick_dt": tick,
+                  "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+    _say(f"checks: torque pulses of {pulses.tau.max():.1f} N m at most on {len(pulses.slots)} joints at damping "
+         f"({pulses.duration_s:.1f} s)")
+    s1 = _session(o, Mode.STAND, lambda p: PulseController(pulses, robot.q_soft_lower, robot.q_soft_upper),
+                  "stand@0", pulses.duration_s + 0.4, None, "checks")
+    if s1.aborted or s1.start_t is None:
+        return _aborted(o.out, data, s1, "checks")
+    sim1 = replay(robot, s1.recording, tick)
+    save_recordings(o.out / "checks.npz", s1.recording, sim1, s1.start_t)
+    imu, wiring = run_checks(robot, pulses, s1.recording, sim1, s1.start_t)
+    data["checks"] = checks_dict(robot, imu, wiring)
+    _say(imu.line)
+    for line in wiring_lines(robot, wiring) or ["wiring: every joint moves as commanded"]:
+        _say(line)
+    if wiring.unclear or wiring.moved or (not wiring.ok and o.stop_on_wiring_fault):
+        data["aborted"] = {"session": "checks", "reason": "wiring faults: " + "; ".join(wiring_lines(robot, wiring))}
+        write_json(o.out / "probe.json", data)
+        _say("stopped before any fit: fix the wiring (or the joint map) first")
+        return 1
+    rewire = None if wiring.ok else wiring.correction(robot.n)
+    if rewire is not None:
+        _say("the fits below run with those faults undone in the probe's own commands")
+
+    _say(f"fits: {len(slots)} joints, steps and a chirp of up to {excite.amp[list(slots)].max():.2f} rad at "
+         f"{o.gain_fraction:g} x the stand kp ({excite.duration_s:.1f} s after a {STAND_S:g} s stand)")
+    s2 = _session(o, Mode.RUN, lambda p: ExciteController(excite), f"stand@0,run@{STAND_S}",
+                  STAND_S + excite.duration_s + 0.3, rewire, "fit")
+    if s2.aborted or s2.start_t is None:
+        return _aborted(o.out, data, s2, "fit")
+    rec = s2.recording
+    sim = replay(robot, rec, tick)
+    save_recordings(o.out / "fit.npz", rec, sim, s2.start_t)
+    fits = run_fits(robot, excite, rec, sim, s2.start_t, tick, o.base_model)  # type: ignore[arg-type]
+    fd = fits_dict(robot, fits, rec)
+    data["fits"] = fd
+    ref = robot.name if resolve_robot_path(o.run.robot).parent == CONFIG_ROOT / "robots" else \
+        str(resolve_robot_path(o.run.robot).resolve())
+    delta = config_delta(robot, ref, fits, fd, config_out.stem)
+    config_out.write_text(delta)
+    data["config_delta"] = str(config_out)
+    write_json(o.out / "probe.json", data)
+    (o.out / "probe.html").write_text(html_page(robot, data["checks"], fd, fits, rec, sim))
+    _say(f"command delay beyond the simulator's {fits.command_delay_s * 1e3:.1f} ms; {o.out}/probe.json, "
+         f"{o.out}/probe.html; robot config delta {config_out}")
+    return 0
