@@ -61,15 +61,20 @@ def cmd_run(a: argparse.Namespace) -> int:
         opts.realtime, opts.require_realtime = rt_report.to_dict(), rt_opts.require
     run = build_run(opts)
     summary: dict = {}
+    adopter = None
     if rt_report is not None:
-        from gvhc.runtime.realtime import enter_tick
+        from gvhc.runtime.realtime import ThreadAdopter, enter_tick
 
         opts.realtime = enter_tick(rt_opts, rt_report).to_dict()
+        adopter = ThreadAdopter(rt_report)  # the threads a transport starts later (a Zenoh link's) join too
     try:
         run.runtime.run(opts.duration_s)
     except KeyboardInterrupt:  # the loop sent damping on its way out and recorded why it ended
         pass
     finally:
+        if adopter is not None:
+            adopter.stop()
+            opts.realtime = rt_report.to_dict()  # with the threads raised during the run
         st = run.runtime.stats
         startup = (st.first_tick_wall - _process_start()) if st.first_tick_wall else None
         summary = run.runtime.summary(startup_s=startup)
@@ -158,16 +163,17 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
     rt_report = _prepare_realtime(rt_opts, "virtual_g1")
     tr = open_transport(a.transport, domain=a.domain, interface=a.interface, zenoh_mode=a.zenoh_mode,
                         listen=tuple(a.listen or ()), connect=tuple(a.connect or ()), discovery=a.dds_discovery)
-    from gvhc.runtime.realtime import enter_tick
+    from gvhc.runtime.realtime import ThreadAdopter, enter_tick
 
     enter_tick(rt_opts, rt_report)
+    adopter = ThreadAdopter(rt_report)  # the subscriber and link threads started from here on join too
     pd_model = _sim_pd_model(a)
     print(f"virtual G1 ({robot.name}, {pd_model} PD) serving rt/lowstate over {a.transport} ({rt_report.line()})",
           file=sys.stderr, flush=True)
     st = serve(robot, tr, duration_s=a.duration, mode_machine=a.mode_machine, cmd_timeout_s=a.cmd_timeout,
                remote=remote, initial_pose=a.initial_pose, status_path=a.status_json,
-               sim=SimOptions(scene=a.scene, pd_model=pd_model), gantry=gantry, release_after_s=release_after_s,
-               gantry_lift_m=a.gantry_lift)
+               sim=SimOptions(scene=a.scene, pd_model=pd_model), gantry=gantry, release_after_s=release_after_s)
+    adopter.stop()
     refused = ", ".join(f"{k} {v}" for k, v in sorted(st.refused.items())) or "none"
     print(f"virtual G1: {st.ticks} ticks, {st.commands_applied} commands applied, {st.dropped_bad_crc} bad CRC, "
           f"{st.dropped_mode_machine} wrong mode_machine, {st.commands_refused} refused ({refused}), "
@@ -270,9 +276,6 @@ def add_run_parsers(sub) -> None:
     sv.add_argument("--gantry", nargs="+", default=["release-after", "2.5"], metavar="MODE",
                     help="hold (hangs the whole run), release-after S (default 2.5: lowered S seconds after the "
                          "first standing command, into a standing command only), none (starts on the floor)")
-    sv.add_argument("--gantry-lift", type=float, default=0.0, metavar="M",
-                    help="hang the base M metres above its standing height, feet off the floor (default 0: the "
-                         "gantry holds it with its feet on the floor); e.g. 0.1 for gvhc probe")
     sv.add_argument("--dds-discovery", choices=["multicast", "unicast"], default="multicast",
                     help="DDS discovery on the interface: multicast (default; meets Unitree's SDK on lo) or "
                          "unicast (fixed peers, for a kernel whose lo drops multicast; the runtime must match)")

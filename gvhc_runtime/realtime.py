@@ -13,6 +13,11 @@ creating thread's scheduling:
    threads, which it creates with explicit SCHED_OTHER attributes; Zenoh's runtime) get ``priority + 1``
    on the tick's CPU, so an arriving state preempts the tick thread's final spin instead of waiting
    behind it; the main thread drops to ``priority``: it is the tick thread now.
+3. ``ThreadAdopter``: threads started later (Zenoh starts a link's tx/rx runtimes when the peer connects,
+   and a Python callback thread per subscriber declared after step 2) are raised within a second: the
+   transport's to ``priority + 1``, the process's own Python helpers (``HELPER_THREADS``) to ``priority - 1``.
+   Left at normal priority beside CPU hogs, the virtual G1's Zenoh tx thread sent its states late and its
+   loop stalled on the GIL held by a preempted thread: the runtime damped on stale state (measured).
 
 The default priority (45) stays below the 50 at which a PREEMPT_RT kernel runs its interrupt threads, so
 the network card is never starved by a spinning control loop; any SCHED_FIFO priority beats every
@@ -34,6 +39,10 @@ from gvhc.runtime.errors import GvhcError
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 SWITCH_INTERVAL_S = 0.0002
+ADOPT_EVERY_S = 1.0
+# Python threads of this project that do only housekeeping: real-time one below the tick thread, so a CPU hog
+# can never preempt them while they hold the GIL the tick thread is waiting for, and they never delay a tick
+HELPER_THREADS = frozenset({"status-file", "rt-adopter"})
 DEFAULT_PRIORITY = 45
 
 GRANT_HINT = ("grant it: as root, or put '<user> - rtprio 95' and '<user> - memlock unlimited' in "
@@ -77,7 +86,9 @@ class RealtimeReport:
     problems: list[str] = field(default_factory=list)
     receive_threads: list[str] = field(default_factory=list)  # threads raised to receive_priority (by name)
     receive_cpus: list[int] = field(default_factory=list)  # where they run: off the tick's CPU when possible
+    helper_threads: list[str] = field(default_factory=list)  # raised to priority - 1 (HELPER_THREADS)
     _threads_before: set[int] = field(default_factory=set, repr=False)
+    _handled: set[int] = field(default_factory=set, repr=False)
 
     @property
     def realtime(self) -> bool:
@@ -94,6 +105,7 @@ class RealtimeReport:
     def to_dict(self) -> dict:
         d = asdict(self)
         d.pop("_threads_before")
+        d.pop("_handled")
         return d | {"realtime": self.realtime, "line": self.line()}
 
 
@@ -168,17 +180,57 @@ def enter_tick(opts: RealtimeOptions, rep: RealtimeReport) -> RealtimeReport:
     # runs kept RUN to the end like this, 1 of 3 with the receive threads one below the tick, 1 of 3 with
     # them above it on the other CPU (states late enough to trip the 3-tick watchdog). The price: a
     # receive thread kept busy (a packet storm) delays the tick.
-    for tid in sorted(_thread_ids() - rep._threads_before - {me}):
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(rep.receive_priority))
-            rep.receive_threads.append(_thread_name(tid))
-        except (OSError, ProcessLookupError):  # a thread that has ended meanwhile
-            pass
     rep.receive_cpus = list(rep.cpus)
-    # RESET_ON_FORK from now on: whatever this thread starts later runs at normal priority
+    # RESET_ON_FORK from now on: whatever this thread starts later (a child process above all) runs at normal
+    # priority until ``adopt_new_threads`` raises it
     os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(opts.priority))
     rep.priority = opts.priority
+    rep._handled.add(me)
+    adopt_new_threads(rep)
     return rep
+
+
+def adopt_new_threads(rep: RealtimeReport) -> list[str]:
+    """Raise every thread this process started since ``prepare`` and not yet handled: the process's own
+    helpers (``HELPER_THREADS``) to the tick priority - 1, every other one (the transport's) to the receive
+    priority. Without RESET_ON_FORK, so the threads a transport thread starts inherit its priority at once.
+    Returns the names of the threads raised."""
+    if rep.policy != "SCHED_FIFO":
+        return []
+    names = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+    raised = []
+    for tid in sorted(_thread_ids() - rep._threads_before - rep._handled):
+        rep._handled.add(tid)
+        name = names.get(tid) or _thread_name(tid)
+        helper = name in HELPER_THREADS
+        prio = max(rep.priority - 1, 1) if helper else rep.receive_priority
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+        except (OSError, ProcessLookupError):  # a thread that has ended meanwhile
+            continue
+        (rep.helper_threads if helper else rep.receive_threads).append(name)
+        raised.append(name)
+    return raised
+
+
+class ThreadAdopter:
+    """``adopt_new_threads`` every ``every_s`` seconds from a helper thread of its own (so neither loop
+    changes), until ``stop``."""
+
+    def __init__(self, rep: RealtimeReport, every_s: float = ADOPT_EVERY_S) -> None:
+        self._rep = rep
+        self._every = every_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="rt-adopter", daemon=True)
+        if rep.policy == "SCHED_FIFO":
+            self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._every):
+            adopt_new_threads(self._rep)
+
+    def stop(self) -> None:
+        self._stop.set()
 
 
 def _thread_ids() -> set[int]:

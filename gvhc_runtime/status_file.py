@@ -2,14 +2,12 @@
 
 Creating, writing and renaming a file can block for tens of milliseconds on a busy disk (writeback
 throttling, the filesystem journal): long enough to make a 500 Hz loop miss a few dozen periods. The loop
-hands the text over (a reference swap under a lock); one background thread, at normal priority, writes the
-newest text it has (tmp file, then an atomic rename, so a reader never sees half a file). Older texts not
+hands the text over (a reference swap under a lock); one background thread writes the newest text it has (tmp file, then an atomic rename, so a reader never sees half a file). Older texts not
 yet written are dropped: a status file says "now", not "history".
 """
 
 from __future__ import annotations
 
-import os
 import threading
 from pathlib import Path
 
@@ -32,11 +30,8 @@ class StatusFile:
             self._cv.notify()
 
     def _run(self) -> None:
-        try:  # a thread started by a real-time one inherits its policy: give it up, it only does I/O
-            if os.sched_getscheduler(0) != os.SCHED_OTHER:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        except (OSError, AttributeError):
-            pass
+        # in a real-time process realtime.ThreadAdopter runs this thread one below the tick thread (it is
+        # in HELPER_THREADS by its name): a CPU hog never preempts it while it holds the GIL
         while True:
             with self._cv:
                 while self._text is None and not self._closed:

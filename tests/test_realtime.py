@@ -157,3 +157,57 @@ def test_the_exit_status_says_when_safety_damped_or_the_robot_fell(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     s = json.loads(summary.read_text())
     assert p.returncode == 0 and s["ok"] and s["exit_reason"] == "duration" and s["final_mode"] == "DAMP", s
+
+
+def test_threads_started_after_the_build_join_real_time_a_zenoh_link_s_included(tmp_path):
+    """A Zenoh session listening in a real-time process: the link threads it starts when a peer connects
+    (after enter_tick) and a subscriber's Python callback thread are raised to the receive priority, the
+    process's own helper threads one below the tick; nothing started after prepare stays at normal
+    priority (beside CPU hogs such a thread made the virtual G1 stall)."""
+    from tests.wire_helpers import free_port
+
+    port = free_port()
+    code = (
+        "import json, os, subprocess, sys, threading, time, zenoh\n"
+        "from gvhc.runtime.realtime import RealtimeOptions, ThreadAdopter, prepare, enter_tick\n"
+        "from gvhc.runtime.status_file import StatusFile\n"
+        "o = RealtimeOptions(priority=30, cpu=0)\n"
+        "r = prepare(o, 'runtime')\n"
+        "before = {int(t) for t in os.listdir('/proc/self/task')}\n"
+        f"cfg = zenoh.Config(); cfg.insert_json5('listen/endpoints', json.dumps(['tcp/127.0.0.1:{port}']))\n"
+        "cfg.insert_json5('scouting/multicast/enabled', 'false')\n"
+        "s = zenoh.open(cfg)\n"
+        "enter_tick(o, r)\n"
+        "a = ThreadAdopter(r, every_s=0.1)\n"
+        "got = []\n"
+        "sub = s.declare_subscriber('gvhc/test/key', lambda x: got.append(1))\n"
+        "status = StatusFile(__import__('pathlib').Path(sys.argv[1]))\n"
+        "peer = subprocess.Popen([sys.executable, '-c', 'import json, time, zenoh\\n'\n"
+        "    'c = zenoh.Config(); c.insert_json5(\"connect/endpoints\", json.dumps([\"tcp/127.0.0.1:"
+        f"{port}\"]))\\n'\n"
+        "    'c.insert_json5(\"scouting/multicast/enabled\", \"false\")\\n'\n"
+        "    's = zenoh.open(c); time.sleep(0.5)\\n'\n"
+        "    '[s.put(\"gvhc/test/key\", b\"x\") or time.sleep(0.01) for _ in range(100)]\\n'])\n"
+        "peer.wait(timeout=30); time.sleep(0.5)\n"
+        "out = {}\n"
+        "for t in sorted({int(t) for t in os.listdir('/proc/self/task')} - before - {threading.get_native_id()}):\n"
+        "    name = open(f'/proc/self/task/{t}/comm').read().strip()\n"
+        "    out[f'{t}:{name}'] = [os.sched_getscheduler(t) & ~os.SCHED_RESET_ON_FORK, os.sched_getparam(t).sched_priority]\n"
+        "print(json.dumps({'threads': out, 'got': len(got), 'helpers': r.helper_threads,"
+        " 'receive': r.receive_threads, 'rt': r.realtime}))\n"
+        "a.stop(); status.close(); s.close()\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "status.json")], cwd=ROOT,
+                       capture_output=True, text=True, timeout=90)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout.strip().splitlines()[-1])
+    if not got["rt"]:
+        pytest.skip("the OS refused real-time scheduling here")
+    assert got["got"] > 0, "the peer's samples arrived"
+    normal = {k: v for k, v in got["threads"].items() if v[0] != os.SCHED_FIFO}
+    assert not normal, f"threads left at normal priority: {normal}"
+    assert sorted(got["helpers"]) == ["rt-adopter", "status-file"]
+    prios = {k.split(":", 1)[1]: v[1] for k, v in got["threads"].items()}
+    assert {n for n in prios if n.startswith(("tx-", "rx-"))}, f"no link threads seen: {prios}"
+    assert all(p == 31 for n, p in prios.items() if n.startswith(("tx-", "rx-", "acc-", "net-")))
+    assert sorted(v[1] for v in got["threads"].values()).count(29) == 2  # the two helpers, below the tick (30)
