@@ -172,7 +172,8 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
           file=sys.stderr, flush=True)
     st = serve(robot, tr, duration_s=a.duration, mode_machine=a.mode_machine, cmd_timeout_s=a.cmd_timeout,
                remote=remote, initial_pose=a.initial_pose, status_path=a.status_json,
-               sim=SimOptions(scene=a.scene, pd_model=pd_model), gantry=gantry, release_after_s=release_after_s)
+               sim=SimOptions(scene=a.scene, pd_model=pd_model), gantry=gantry, release_after_s=release_after_s,
+               gantry_lift_m=a.gantry_lift)
     adopter.stop()
     refused = ", ".join(f"{k} {v}" for k, v in sorted(st.refused.items())) or "none"
     print(f"virtual G1: {st.ticks} ticks, {st.commands_applied} commands applied, {st.dropped_bad_crc} bad CRC, "
@@ -276,6 +277,9 @@ def add_run_parsers(sub) -> None:
     sv.add_argument("--gantry", nargs="+", default=["release-after", "2.5"], metavar="MODE",
                     help="hold (hangs the whole run), release-after S (default 2.5: lowered S seconds after the "
                          "first standing command, into a standing command only), none (starts on the floor)")
+    sv.add_argument("--gantry-lift", type=float, default=0.0, metavar="M",
+                    help="hang the base M metres above its standing height, feet off the floor (default 0: the "
+                         "gantry holds it with its feet on the floor); e.g. 0.1 for gvhc probe")
     sv.add_argument("--dds-discovery", choices=["multicast", "unicast"], default="multicast",
                     help="DDS discovery on the interface: multicast (default; meets Unitree's SDK on lo) or "
                          "unicast (fixed peers, for a kernel whose lo drops multicast; the runtime must match)")
