@@ -69,14 +69,26 @@ class TrackingFit:
 
 
 def fit_tracking(cmd: np.ndarray, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, use: np.ndarray,
-                 shift: int) -> TrackingFit:
+                 shift: int, ambiguity: float = 0.05) -> TrackingFit:
     """Least squares of tau - tau_ff on kp (q* - q) and kd (dq* - dq), the command ``shift`` ticks earlier (q, dq
-    one sample before tau's, as in fit_delay)."""
+    one sample before tau's, as in fit_delay). A command reaches the motors a tick earlier or later now and then
+    (two clocks, a wire between): samples whose law differs between shift and shift + 1 by more than
+    ``ambiguity`` x the torque's rms are left out (the ticks right after a step, the chirp's fastest ticks)."""
     q, dq = previous(q), previous(dq)
-    c = cmd[: cmd.shape[0] - shift] if shift else cmd
-    u = use[shift:]
-    A = np.stack([c[:, 3] * (c[:, 0] - q[shift:]), c[:, 4] * (c[:, 1] - dq[shift:])], axis=1)[u]
-    y = (tau[shift:] - c[:, 2])[u]
+    N = q.shape[0]
+    s = shift
+    k = slice(s + 1, N)  # samples m with a command at shift s (cmd[m - s]) and at shift s + 1 (cmd[m - s - 1])
+    c, c_late = cmd[1 : N - s], cmd[: N - s - 1]
+
+    def law(x: np.ndarray) -> np.ndarray:
+        return x[:, 3] * (x[:, 0] - q[k]) + x[:, 4] * (x[:, 1] - dq[k]) + x[:, 2]
+
+    scale = float(np.sqrt(np.mean(tau[k][use[k]] ** 2))) or 1.0
+    u = use[k] & (np.abs(law(c_late) - law(c)) <= ambiguity * scale)
+    if u.sum() < 10:
+        u = use[k]
+    A = np.stack([c[:, 3] * (c[:, 0] - q[k]), c[:, 4] * (c[:, 1] - dq[k])], axis=1)[u]
+    y = (tau[k] - c[:, 2])[u]
     x, *_ = np.linalg.lstsq(A, y, rcond=None)
     r = y - A @ x
     return TrackingFit(float(x[0]), float(x[1]), float(np.sqrt(np.mean(r * r))))

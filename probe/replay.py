@@ -13,11 +13,12 @@ from gvhc.robot.mujoco_model import SimOptions
 from gvhc.runtime.records import JointCommand
 
 
-def replay(robot: RobotConfig, rec: Recording, tick_dt: float = 0.002) -> Recording:
-    """The simulated recording: state k is the simulator's after the commands 0 .. k-1, each held until the
-    next one (for the time between the two ticks on the recording's clock: a tick the runtime skipped leaves
-    the command in force longer, as on the robot). The simulator adds no command delay of its own beyond that
-    (robot.command_delay_s is not applied: the replay is the nominal model)."""
+def replay(robot: RobotConfig, rec: Recording, tick_dt: float = 0.002, *, with_delay: bool = False) -> Recording:
+    """The simulated recording: state k is the simulator's at the robot tick of measured state k, after the
+    commands 0 .. k-1, each held for the robot ticks between its state and the next (the robot's tick counts
+    its physics steps: a tick the runtime skipped leaves the command in force longer, a stall of the robot's
+    own computer stalls its physics too, and the replay follows both). with_delay: the robot's command_delay_s too (each command
+    that many ticks later: a probed config's replay), else the command of tick k acts from tick k on."""
     sim = MujocoBridge(robot, SimOptions(dt=tick_dt, floor=False), lockstep=True)
     d = sim.data
     hold = d.qpos[:7].copy()
@@ -28,21 +29,25 @@ def replay(robot: RobotConfig, rec: Recording, tick_dt: float = 0.002) -> Record
 
     mujoco.mj_forward(sim.model, d)
     N, n = rec.t.shape[0], robot.n
-    out = Recording(rec.t.copy(), np.arange(N, dtype=np.int64), np.zeros((N, n)), np.zeros((N, n)),
+    out = Recording(rec.t.copy(), rec.tick.copy(), np.zeros((N, n)), np.zeros((N, n)),
                     np.zeros((N, n)), np.zeros((N, 3)), np.zeros((N, 4)), rec.cmd.copy(), rec.mode.copy(),
                     np.zeros(N, dtype=np.int8))
     st = sim.read()
     out.q[0], out.dq[0], out.tau[0] = st.q, st.dq, rec.tau[0]
     cmd = JointCommand.zero_torque(n)
-    steps = np.maximum(1, np.rint(np.diff(rec.t) / tick_dt)).astype(int)
-    out.tick[1:] = np.cumsum(steps)  # the simulator's own tick: physics steps, as the robot's tick counts them
+    steps = np.maximum(0, np.diff(rec.tick))
+    late = int(round(robot.command_delay_s / tick_dt)) if with_delay else 0
     for k in range(N - 1):
-        np.copyto(cmd.packed, rec.cmd[k])
+        np.copyto(cmd.packed, rec.cmd[max(k - late, 0)])
         sim.write(cmd)
         for _ in range(steps[k]):
             sim.step()
             d.qpos[:7] = hold
             d.qvel[:6] = 0.0
+        if steps[k] == 0:  # the same robot tick read again: the same state
+            out.q[k + 1], out.dq[k + 1], out.tau[k + 1] = out.q[k], out.dq[k], out.tau[k]
+            out.quat[k + 1], out.acc[k + 1] = out.quat[k], out.acc[k]
+            continue
         st = sim.read()
         out.q[k + 1], out.dq[k + 1], out.tau[k + 1] = st.q, st.dq, st.tau_est
         out.quat[k + 1], out.acc[k + 1] = st.quat_wxyz, st.acc

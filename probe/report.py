@@ -68,6 +68,13 @@ def fits_dict(robot: RobotConfig, fits: Fits, rec: Recording) -> dict:
             "tick_dt": fits.tick_dt, "joints": joints}
 
 
+def tracking_errors(fits: Fits, rec: Recording, sims: dict[str, Recording]) -> dict[str, dict[str, float]]:
+    """joint -> {model name: rms of the simulated q - the measured q over its segment [rad]}."""
+    return {j.name: {k: float(np.sqrt(np.mean((s.q[j.segment[0]:j.segment[1], j.slot]
+                                             - rec.q[j.segment[0]:j.segment[1], j.slot]) ** 2)))
+                     for k, s in sims.items()} for j in fits.joints}
+
+
 def config_delta(robot: RobotConfig, robot_ref: str, fits: Fits, fd: dict, name: str) -> str:
     """The YAML delta: extends the probed config, overrides what was measured of the usable joints."""
     lines = [f"# gvhc probe of {robot.name}: measured actuator dynamics and command delay (probe.json has the fits)",
@@ -101,7 +108,8 @@ def _svg(series: list[tuple[str, str, np.ndarray]], t: np.ndarray, title: str, w
             f'<text x="{w - 60}" y="{h - 4}" font-size="10">{t1 - t0:.1f} s</text>{lines}</svg>')
 
 
-def html_page(robot: RobotConfig, checks: dict, fd: dict, fits: Fits, rec: Recording, sim: Recording) -> str:
+def html_page(robot: RobotConfig, checks: dict, fd: dict, fits: Fits, rec: Recording, sim: Recording,
+              probed: Recording | None = None) -> str:
     rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{v['delay_s'] * 1e3:.1f}</td><td>{v['kp_scale']:.3f}</td>"
                    f"<td>{v['kd_scale']:.3f}</td><td>{v['armature']:.5f} ({v['nominal']['armature']:.5f})</td>"
                    f"<td>{v['coulomb_friction']:.3f}</td><td>{v['viscous_friction']:.3f}</td>"
@@ -111,10 +119,13 @@ def html_page(robot: RobotConfig, checks: dict, fd: dict, fits: Fits, rec: Recor
         a, b = j.segment
         t = rec.t[a:b]
         s = j.slot
+        extra = [] if probed is None else [("probed model", "#0a0", probed.q[a:b, s])]
+        extra_tau = [] if probed is None else [("probed model", "#0a0", probed.tau[a:b, s])]
         plots.append(f"<h3>{html.escape(j.name)}</h3>" + _svg(
             [("target", "#999", rec.cmd[a:b, 0, s]), ("measured", "#c00", rec.q[a:b, s]),
-             ("simulated", "#06c", sim.q[a:b, s])], t, "q [rad]") + _svg(
-            [("measured", "#c00", rec.tau[a:b, s]), ("simulated", "#06c", sim.tau[a:b, s])], t, "torque [N m]"))
+             ("nominal model", "#06c", sim.q[a:b, s]), *extra], t, "q [rad]") + _svg(
+            [("measured", "#c00", rec.tau[a:b, s]), ("nominal model", "#06c", sim.tau[a:b, s]), *extra_tau], t,
+            "torque [N m]"))
     wiring = "".join(f"<li>{html.escape(x)}</li>" for x in checks["wiring"]["lines"]) or "<li>every joint moves as commanded</li>"
     return (f"<!doctype html><html><head><meta charset='utf-8'><title>gvhc probe: {html.escape(robot.name)}</title>"
             f"<style>body{{font-family:sans-serif}}td,th{{padding:2px 8px;text-align:right}}</style></head><body>"
@@ -122,7 +133,7 @@ def html_page(robot: RobotConfig, checks: dict, fd: dict, fits: Fits, rec: Recor
             f"<ul>{wiring}</ul><h2>Fits</h2><p>command delay beyond the simulator's: "
             f"{fd['command_delay_s'] * 1e3:.1f} ms</p><table><tr><th>joint</th><th>delay ms</th><th>kp scale</th>"
             f"<th>kd scale</th><th>armature (nominal)</th><th>Coulomb N m</th><th>viscous N m s</th><th>rms N m</th>"
-            f"</tr>{rows}</table><h2>Measured vs simulated (nominal model, same commands, same start)</h2>"
+            f"</tr>{rows}</table><h2>Measured vs simulated (same commands, same start; the probed model: the delta below replayed)</h2>"
             f"{''.join(plots)}</body></html>")
 
 

@@ -15,7 +15,8 @@ from gvhc.probe.controllers import ExciteController, PulseController, save_recor
 from gvhc.probe.inverse import BASE_MODELS
 from gvhc.probe.excitation import excite_plan, pulse_plan, select_joints
 from gvhc.probe.replay import replay
-from gvhc.probe.report import checks_dict, config_delta, fits_dict, html_page, wiring_lines, write_json
+from gvhc.probe.report import checks_dict, config_delta, fits_dict, html_page, tracking_errors, wiring_lines, \
+    write_json  # fmt: skip
 from gvhc.probe.session import SessionResult, run_session
 from gvhc.robot.config import CONFIG_ROOT, load_robot_config, resolve_robot_path
 from gvhc.runtime.errors import ConfigError
@@ -124,8 +125,15 @@ def run_probe(o: ProbeOptions) -> int:
     delta = config_delta(robot, ref, fits, fd, config_out.stem)
     config_out.write_text(delta)
     data["config_delta"] = str(config_out)
+    probed = replay(load_robot_config(config_out), rec, tick, with_delay=True)  # does the delta close the gap?
+    errors = tracking_errors(fits, rec, {"nominal": sim, "probed": probed})
+    data["q_error_rms_rad"] = errors
     write_json(o.out / "probe.json", data)
-    (o.out / "probe.html").write_text(html_page(robot, data["checks"], fd, fits, rec, sim))
-    _say(f"command delay beyond the simulator's {fits.command_delay_s * 1e3:.1f} ms; {o.out}/probe.json, "
-         f"{o.out}/probe.html; robot config delta {config_out}")
+    (o.out / "probe.html").write_text(html_page(robot, data["checks"], fd, fits, rec, sim, probed))
+    nominal = max(e["nominal"] for e in errors.values())
+    probed_e = max(e["probed"] for e in errors.values())
+    _say(f"command delay beyond the simulator's {fits.command_delay_s * 1e3:.1f} ms; the simulated q follows the "
+         f"measured within {nominal * 1e3:.1f} mrad rms with the nominal model, {probed_e * 1e3:.1f} mrad with the "
+         f"probed one (worst joint)")
+    _say(f"{o.out}/probe.json, {o.out}/probe.html; robot config delta {config_out}")
     return 0

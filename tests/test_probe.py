@@ -201,3 +201,25 @@ def test_the_in_process_simulator_applies_the_delay_and_refuses_sim_wiring(tmp_p
         run.close()
     with pytest.raises(ConfigError, match="sim_wiring"):
         build_run(RunOptions(robot="tests/fixtures/g1_29dof_perturbed.yaml", duration_s=0.1, status=False))
+
+
+def test_probe_bad_input_is_one_line_naming_it(tmp_path, capsys):
+    from gvhc.app.cli import main
+
+    def err(*args: str) -> str:
+        assert main(["probe", *args]) == 2
+        return capsys.readouterr().err.strip()
+
+    out = str(tmp_path / "p")
+    assert "explicit --arm" in err("--bridge", "dds", "--out", out)
+    assert "unknown joint name 'knee'" in err("--bridge", "dds", "--arm", "--out", out, "--joints", "knee")
+    assert "--out" in err("--bridge", "dds", "--arm", "--out", str(tmp_path / "no" / "p"))
+    assert "--gain-fraction 2.0" in err("--bridge", "dds", "--arm", "--out", out, "--gain-fraction", "2")
+    assert "--retries -1" in err("--bridge", "dds", "--arm", "--out", out, "--retries", "-1")
+    line = err("--bridge", "dds", "--arm", "--out", out, "--config-out", str(tmp_path / "no" / "x.yaml"))
+    assert "--config-out" in line and "\n" not in line
+
+
+def test_every_joint_has_room_for_an_excitation(g1_cfg):
+    plan = excite_plan(g1_cfg, select_joints(g1_cfg, "all"))
+    assert len(plan.slots) == 29 and plan.duration_s < 29 * 4

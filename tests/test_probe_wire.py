@@ -70,6 +70,9 @@ def test_probe_finds_the_perturbed_virtual_g1(tmp_path):
     delay = report["fits"]["command_delay_s"]
     assert DELAY_LO_S < delay - truth.command_delay_s < DELAY_HI_S, delay
 
+    # the delta replayed follows the measured joints more closely than the nominal model (a third of its error)
+    errors = report["q_error_rms_rad"]
+    assert all(e["probed"] < e["nominal"] / 3 for e in errors.values()), errors
     probed = load_robot_config(delta)  # the delta: the nominal robot with what was measured
     assert probed.sim_wiring is None and probed.command_delay_s == pytest.approx(delay, abs=1e-4)
     k = probed.index_of("left_knee_joint")
