@@ -223,3 +223,41 @@ def test_probe_bad_input_is_one_line_naming_it(tmp_path, capsys):
 def test_every_joint_has_room_for_an_excitation(g1_cfg):
     plan = excite_plan(g1_cfg, select_joints(g1_cfg, "all"))
     assert len(plan.slots) == 29 and plan.duration_s < 29 * 4
+
+
+def test_held_base_model_recovers_a_rigidly_held_robots_dynamics(g1_cfg):
+    """A real gantry holds the pelvis: the rigid model "held" (gravity on the limbs, base fixed) recovers the
+    knee's armature and friction from a MuJoCo G1 whose pelvis is welded to the world (its free joint removed)."""
+    import mujoco
+
+    from gvhc.probe.controllers import Recording
+    from gvhc.probe.inverse import RigidModel, dynamics_samples
+    from gvhc.robot.mujoco_model import build_spec
+
+    spec = build_spec(g1_cfg, SimOptions(floor=False))
+    spec.delete(spec.joint("floating_base_joint"))
+    knee = spec.joint("left_knee_joint")
+    knee.frictionloss, knee.damping = 0.4, [0.3, 0.0, 0.0]
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    qadr = np.array([m.joint(j).qposadr[0] for j in g1_cfg.joint_names])
+    vadr = np.array([m.joint(j).dofadr[0] for j in g1_cfg.joint_names])
+    aid = np.array([m.actuator(f"motor_{j}").id for j in g1_cfg.joint_names])
+    d.qpos[qadr] = g1_cfg.q_default
+    kp, kd = g1_cfg.gain_arrays("stand")
+    N, slot = 2000, 3
+    rec = Recording(np.arange(N) * 0.002, np.arange(N), np.zeros((N, 29)), np.zeros((N, 29)), np.zeros((N, 29)),
+                    np.zeros((N, 3)), np.zeros((N, 4)), np.zeros((N, 5, 29)), np.zeros(N, np.int8), np.zeros(N, np.int8))
+    for k in range(N):
+        target = g1_cfg.q_default.copy()
+        target[slot] += 0.15 * shape(k * 0.002)
+        d.ctrl[aid] = np.clip(kp * (target - d.qpos[qadr]) - kd * d.qvel[vadr], -g1_cfg.effort_limit, g1_cfg.effort_limit)
+        mujoco.mj_step(m, d)
+        rec.q[k], rec.dq[k], rec.tau[k] = d.qpos[qadr], d.qvel[vadr], d.actuator_force[aid]
+    use = np.ones(N, dtype=bool)
+    fit = fit_dynamics(*dynamics_samples(RigidModel(g1_cfg, "held"), rec, slot, use, 0.002))
+    assert fit.armature == pytest.approx(g1_cfg.armature[slot], rel=0.05)
+    assert fit.coulomb == pytest.approx(0.4, abs=0.1) and fit.viscous == pytest.approx(0.3, abs=0.1), fit
+    # the virtual G1's gantry model on this robot would miss the limbs' weight: a much worse fit
+    other = fit_dynamics(*dynamics_samples(RigidModel(g1_cfg, "resting"), rec, slot, use, 0.002))
+    assert other.rms > 5 * fit.rms, (fit, other)
