@@ -102,7 +102,8 @@ def render_tour_html(doc: dict) -> str:
         f"{p['force_max_n']:.0f} N over {p['ramp_s']:g} s, at a random joint in a random direction.</p>",
         "<h2>Figures beside the published ones</h2>", _table(HEAD, [[_e(c) for c in r] for r in table_rows(doc)]),
         f"<p>Published: {_e(SOURCE)}. Errors: at each waypoint's last update, position (planar) and heading, "
-        "means over the waypoints a run reached, then over runs.</p>",
+        "means over every waypoint scored in every run (as the published table weighs them); survival: walk "
+        "time to the fall, over every run.</p>",
         "<h2>How this tour differs from the published one</h2>",
         "<ul>" + "".join(f"<li>{_e(d)}</li>" for d in DIFFERENCES) + "</ul>",
         "<h2>Paths walked</h2>", _img(plot_paths(doc), "paths"),
