@@ -81,3 +81,22 @@ def run_fits(robot: RobotConfig, plan: ExcitePlan, rec: Recording, sim: Recordin
         out.append(JointFit(slot, robot.joint_names[slot], d, ds, tr, dyn, dyn_sim, (a, b)))
     extra = [j.delay.shift_ticks - j.sim_delay.shift_ticks for j in out]
     return Fits(tuple(out), float(np.median(extra)) if extra else 0.0, tick_dt)
+
+
+@dataclass(frozen=True, slots=True)
+class GroupRun:
+    """One joint group's fit session: its fits, its recording, the nominal model's replay and (once the delta
+    is written) the probed model's."""
+
+    name: str
+    fits: Fits
+    rec: Recording
+    sim: Recording
+    probed: Recording | None = None
+
+
+def merged(groups: list[GroupRun], tick_dt: float) -> Fits:
+    """Every group's joints as one Fits; the robot's delay: the median over all joints of measured - model."""
+    joints = tuple(j for g in groups for j in g.fits.joints)
+    extra = [j.delay.shift_ticks - j.sim_delay.shift_ticks for j in joints]
+    return Fits(joints, float(np.median(extra)) if extra else 0.0, tick_dt)

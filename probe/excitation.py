@@ -29,6 +29,17 @@ def joint_groups(robot: RobotConfig) -> dict[str, tuple[int, ...]]:
     return out
 
 
+def fit_groups(robot: RobotConfig, slots: tuple[int, ...]) -> list[tuple[str, tuple[int, ...]]]:
+    """The selected slots by joint group, one fit session each (a short session is one a stall of this
+    computer spoils less often, and is repeated alone)."""
+    out = []
+    for name, group in joint_groups(robot).items():
+        mine = tuple(i for i in group if i in slots)
+        if mine:
+            out.append((name, mine))
+    return out
+
+
 def select_joints(robot: RobotConfig, spec: str) -> tuple[int, ...]:
     """``all``, or comma-separated group names and joint names -> motor slots (motor order, no repeats)."""
     groups = joint_groups(robot)

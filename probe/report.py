@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gvhc.probe.analysis import Fits
+from gvhc.probe.analysis import Fits, GroupRun
 from gvhc.probe.checks import ImuCheck, WiringCheck
 from gvhc.probe.controllers import Recording
 from gvhc.robot.config import RobotConfig
@@ -45,11 +45,12 @@ def torque_scale(rec: Recording, a: int, b: int, slot: int) -> float:
     return float(np.sqrt(np.mean(rec.tau[a:b, slot] ** 2))) or 1.0
 
 
-def fits_dict(robot: RobotConfig, fits: Fits, rec: Recording) -> dict:
+def fits_dict(robot: RobotConfig, fits: Fits, groups: list[GroupRun]) -> dict:
     joints = {}
+    rec_of = {j.name: g.rec for g in groups for j in g.fits.joints}
     for j in fits.joints:
         a, b = j.segment
-        scale = torque_scale(rec, a, b, j.slot)
+        scale = torque_scale(rec_of[j.name], a, b, j.slot)
         joints[j.name] = {
             "delay_ticks": j.delay.shift_ticks, "sim_delay_ticks": j.sim_delay.shift_ticks,
             "delay_s": (j.delay.shift_ticks - j.sim_delay.shift_ticks) * fits.tick_dt,
@@ -65,14 +66,19 @@ def fits_dict(robot: RobotConfig, fits: Fits, rec: Recording) -> dict:
                                 "viscous_friction": j.sim_dynamics.viscous},
         }
     return {"command_delay_s": fits.command_delay_s, "delay_ticks_beyond_model": fits.delay_ticks,
-            "tick_dt": fits.tick_dt, "joints": joints}
+            "tick_dt": fits.tick_dt, "groups": [g.name for g in groups], "joints": joints}
 
 
-def tracking_errors(fits: Fits, rec: Recording, sims: dict[str, Recording]) -> dict[str, dict[str, float]]:
-    """joint -> {model name: rms of the simulated q - the measured q over its segment [rad]}."""
-    return {j.name: {k: float(np.sqrt(np.mean((s.q[j.segment[0]:j.segment[1], j.slot]
-                                             - rec.q[j.segment[0]:j.segment[1], j.slot]) ** 2)))
-                     for k, s in sims.items()} for j in fits.joints}
+def tracking_errors(groups: list[GroupRun]) -> dict[str, dict[str, float]]:
+    """joint -> {"nominal", "probed": rms of the simulated q - the measured q over its segment [rad]}."""
+    out = {}
+    for g in groups:
+        sims = {"nominal": g.sim} | ({"probed": g.probed} if g.probed is not None else {})
+        for j in g.fits.joints:
+            a, b = j.segment
+            out[j.name] = {k: float(np.sqrt(np.mean((s.q[a:b, j.slot] - g.rec.q[a:b, j.slot]) ** 2)))
+                           for k, s in sims.items()}
+    return out
 
 
 def config_delta(robot: RobotConfig, robot_ref: str, fits: Fits, fd: dict, name: str) -> str:
@@ -108,14 +114,14 @@ def _svg(series: list[tuple[str, str, np.ndarray]], t: np.ndarray, title: str, w
             f'<text x="{w - 60}" y="{h - 4}" font-size="10">{t1 - t0:.1f} s</text>{lines}</svg>')
 
 
-def html_page(robot: RobotConfig, checks: dict, fd: dict, fits: Fits, rec: Recording, sim: Recording,
-              probed: Recording | None = None) -> str:
+def html_page(robot: RobotConfig, checks: dict, fd: dict, groups: list[GroupRun]) -> str:
     rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{v['delay_s'] * 1e3:.1f}</td><td>{v['kp_scale']:.3f}</td>"
                    f"<td>{v['kd_scale']:.3f}</td><td>{v['armature']:.5f} ({v['nominal']['armature']:.5f})</td>"
                    f"<td>{v['coulomb_friction']:.3f}</td><td>{v['viscous_friction']:.3f}</td>"
                    f"<td>{v['dynamics_rms_nm']:.3f}</td></tr>" for k, v in fd["joints"].items())
     plots = []
-    for j in fits.joints:
+    for g, j in ((g, j) for g in groups for j in g.fits.joints):
+        rec, sim, probed = g.rec, g.sim, g.probed
         a, b = j.segment
         t = rec.t[a:b]
         s = j.slot

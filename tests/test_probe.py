@@ -10,7 +10,7 @@ import pytest
 from gvhc.bridges.command_path import CommandPath, DelayedCommands, wiring_arrays
 from gvhc.probe.checks import imu_check, up_in_frame, wiring_from_responses
 from gvhc.probe.controllers import Rewired
-from gvhc.probe.excitation import SEGMENT_S, excite_plan, pulse_plan, select_joints, shape
+from gvhc.probe.excitation import SEGMENT_S, excite_plan, fit_groups, pulse_plan, select_joints, shape
 from gvhc.probe.fit import fit_delay, fit_dynamics, fit_tracking, previous
 from gvhc.robot.config import load_robot_config
 from gvhc.robot.mujoco_model import SimOptions, build_model
@@ -220,9 +220,14 @@ def test_probe_bad_input_is_one_line_naming_it(tmp_path, capsys):
     assert "--config-out" in line and "\n" not in line
 
 
-def test_every_joint_has_room_for_an_excitation(g1_cfg):
-    plan = excite_plan(g1_cfg, select_joints(g1_cfg, "all"))
+def test_every_joint_has_room_for_an_excitation_one_session_per_group(g1_cfg):
+    slots = select_joints(g1_cfg, "all")
+    plan = excite_plan(g1_cfg, slots)
     assert len(plan.slots) == 29 and plan.duration_s < 29 * 4
+    groups = fit_groups(g1_cfg, slots)
+    assert [g for g, _ in groups] == ["left_leg", "right_leg", "waist", "left_arm", "right_arm"]
+    assert sorted(i for _, g in groups for i in g) == list(range(29))
+    assert fit_groups(g1_cfg, (3, 18)) == [("left_leg", (3,)), ("left_arm", (18,))]
 
 
 def test_held_base_model_recovers_a_rigidly_held_robots_dynamics(g1_cfg):

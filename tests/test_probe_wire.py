@@ -44,7 +44,7 @@ def test_probe_finds_the_perturbed_virtual_g1(tmp_path):
     lines = err.splitlines()
     swap = next(i for i, x in enumerate(lines) if x.startswith("gvhc probe: SWAP: left_shoulder_yaw_joint"))
     sign = next(i for i, x in enumerate(lines) if x.startswith("gvhc probe: SIGN: right_shoulder_yaw_joint"))
-    fits = next(i for i, x in enumerate(lines) if x.startswith("gvhc probe: fits:"))
+    fits = next(i for i, x in enumerate(lines) if x.startswith("gvhc probe: fits, "))
     assert swap < fits and sign < fits, err  # named before anything is fitted
     report = json.loads((out / "probe.json").read_text())
     w = report["checks"]["wiring"]
