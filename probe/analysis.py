@@ -63,8 +63,8 @@ class Fits:
 
 def run_fits(robot: RobotConfig, plan: ExcitePlan, rec: Recording, sim: Recording, t0: float,
              tick_dt: float, base: BaseModel = "held") -> Fits:
-    """base: how the gantry holds the robot (probe.inverse); the replay's gantry is always "resting"."""
-    rigid, rigid_sim = RigidModel(robot, base), RigidModel(robot, "resting")
+    """base: how the gantry holds the robot (probe.inverse), the replay's too."""
+    rigid = RigidModel(robot, base)
     out = []
     for slot in plan.slots:
         s0, s1 = plan.segment(slot)
@@ -77,7 +77,7 @@ def run_fits(robot: RobotConfig, plan: ExcitePlan, rec: Recording, sim: Recordin
         ds = fit_delay(cols, sim.q[:, slot], sim.dq[:, slot], sim.tau[:, slot], ok_sim)
         tr = fit_tracking(cols, rec.q[:, slot], rec.dq[:, slot], rec.tau[:, slot], ok, int(round(d.shift_ticks)))
         dyn = fit_dynamics(*dynamics_samples(rigid, rec, slot, use, tick_dt))
-        dyn_sim = fit_dynamics(*dynamics_samples(rigid_sim, sim, slot, use, tick_dt))
+        dyn_sim = fit_dynamics(*dynamics_samples(rigid, sim, slot, use, tick_dt))
         out.append(JointFit(slot, robot.joint_names[slot], d, ds, tr, dyn, dyn_sim, (a, b)))
     extra = [j.delay.shift_ticks - j.sim_delay.shift_ticks for j in out]
     return Fits(tuple(out), float(np.median(extra)) if extra else 0.0, tick_dt)

@@ -95,7 +95,7 @@ def _checks(o: ProbeOptions, robot: RobotConfig, data: dict) -> tuple[int | None
                   "stand@0", pulses.duration_s + 0.4, None, "checks")
     if s1.aborted or s1.start_t is None:
         return _aborted(o.out, data, s1, "checks"), None
-    sim = replay(robot, s1.recording, o.run.tick_dt)
+    sim = replay(robot, s1.recording, o.run.tick_dt, base=o.base_model)  # type: ignore[arg-type]
     save_recordings(o.out / "checks.npz", s1.recording, sim, s1.start_t)
     imu, wiring = run_checks(robot, pulses, s1.recording, sim, s1.start_t)
     data["checks"] = checks_dict(robot, imu, wiring)
@@ -123,7 +123,7 @@ def _fit_group(o: ProbeOptions, robot: RobotConfig, name: str, group: tuple[int,
                  STAND_S + excite.duration_s + 0.3, rewire, f"{name} fit")
     if s.aborted or s.start_t is None:
         return s
-    sim = replay(robot, s.recording, o.run.tick_dt)
+    sim = replay(robot, s.recording, o.run.tick_dt, base=o.base_model)  # type: ignore[arg-type]
     save_recordings(o.out / f"fit_{name}.npz", s.recording, sim, s.start_t)
     fits = run_fits(robot, excite, s.recording, sim, s.start_t, o.run.tick_dt, o.base_model)  # type: ignore[arg-type]
     return GroupRun(name, fits, s.recording, sim)
@@ -139,7 +139,9 @@ def _outputs(o: ProbeOptions, robot: RobotConfig, groups: list[GroupRun], config
     config_out.write_text(config_delta(robot, ref, fits, fd, config_out.stem))
     data["config_delta"] = str(config_out)
     probed_robot = load_robot_config(config_out)  # does the delta close the gap? each group replayed with it
-    groups = [dataclasses.replace(g, probed=replay(probed_robot, g.rec, tick, with_delay=True)) for g in groups]
+    groups = [dataclasses.replace(g, probed=replay(probed_robot, g.rec, tick, with_delay=True,
+                                                  base=o.base_model))  # type: ignore[arg-type]
+              for g in groups]
     errors = data["q_error_rms_rad"] = tracking_errors(groups)
     write_json(o.out / "probe.json", data)
     (o.out / "probe.html").write_text(html_page(robot, data["checks"], fd, groups))

@@ -66,6 +66,8 @@ def test_probe_finds_the_perturbed_virtual_g1(tmp_path):
         assert abs(f["viscous_friction"] - want[2]) < VISCOUS_ABS, rows[-1]
         assert abs(f["kp_scale"] - 1) < GAIN_ABS and abs(f["kd_scale"] - 1) < GAIN_ABS, rows[-1]
         assert f["usable"], rows[-1]
+        # the same fit on the nominal model's replay gives the nominal numbers: the method adds no bias
+        assert f["method_on_model"]["armature"] == pytest.approx(f["nominal"]["armature"], rel=0.02), f
     print("\n".join(rows))
     delay = report["fits"]["command_delay_s"]
     assert DELAY_LO_S < delay - truth.command_delay_s < DELAY_HI_S, delay
