@@ -266,3 +266,25 @@ def test_held_base_model_recovers_a_rigidly_held_robots_dynamics(g1_cfg):
     # the virtual G1's gantry model on this robot would miss the limbs' weight: a much worse fit
     other = fit_dynamics(*dynamics_samples(RigidModel(g1_cfg, "resting"), rec, slot, use, 0.002))
     assert other.rms > 5 * fit.rms, (fit, other)
+
+
+def test_any_safety_verdict_aborts_the_session_to_damping(g1_cfg):
+    """A session whose excitation asks too much (a 1 rad step: more than safety's per-tick target step) is
+    clamped by the safety layer; the probe takes that verdict as an abort: DAMP at once, and why (in-process
+    simulator, lockstep: the same build_run as on the wire)."""
+    import dataclasses
+
+    from gvhc.deploy.wiring import RunOptions
+    from gvhc.probe.controllers import ExciteController
+    from gvhc.probe.session import run_session
+    from gvhc.runtime.records import Mode
+
+    plan = excite_plan(g1_cfg, (3,))
+    wild = dataclasses.replace(plan, amp=np.where(np.arange(29) == 3, 1.0, plan.amp))
+    s = run_session(RunOptions(bridge="mujoco", lockstep=True), Mode.RUN, lambda p: ExciteController(wild),
+                    "stand@0,run@2.2", 3.0)
+    assert s.aborted is not None and "target" in s.aborted, s.aborted
+    rec = s.recording
+    first = int(np.argmax(rec.level > 0))
+    assert rec.mode[first + 2] == int(Mode.DAMP) and np.all(rec.mode[first + 2:] == int(Mode.DAMP))
+    assert any(e["kind"] == "mode" and "probe: abort" in e.get("reason", "") for e in rec.events)
