@@ -28,7 +28,8 @@ accelerometer would read free fall there (the base is put back in place after ea
 force), so that reading is replaced. In free motion MuJoCo's accelerometer is the IMU's.
 
 The robot config's ``command_delay_s`` holds an accepted command that long before the motors take it, and its
-``sim_wiring`` (a test's perturbed robot) swaps or sign-flips motors behind the wire (bridges/command_path.py).
+``sim_wiring`` (a test's perturbed robot) swaps or sign-flips motors behind the wire (bridges/command_path.py)
+and turns its IMU (bridges/imu_mount.py).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ import mujoco
 import numpy as np
 
 from gvhc.bridges.command_path import CommandPath
+from gvhc.bridges.imu_mount import ImuMount
 from gvhc.bridges.mujoco_bridge import MujocoBridge
 from gvhc.robot.mujoco_model import SimOptions
 from gvhc.bridges.remote import BUTTONS, RemoteState, encode_remote
@@ -405,6 +407,7 @@ class VirtualG1:
         self._hold = self.sim.data.qpos[:7].copy()
         # the robot config's command_delay_s and sim_wiring between an accepted command and the motors
         self._path = CommandPath(robot, 0.002)
+        self._imu = ImuMount(robot)  # its sim_wiring.imu_rpy_deg
         self._acc_held = self._held_specific_force()
 
     def _held_specific_force(self) -> np.ndarray:
@@ -577,6 +580,7 @@ class VirtualG1:
                 state = self.sim.read()
                 if self.gantry.hanging:
                     state.acc[:] = self._acc_held
+                self._imu.apply(state)
                 state.remote = self.remote.bytes_at(t)
                 self._pub_state(self._state_codec.encode(state, mode_machine=self.mode_machine, tick=k & 0xFFFFFFFF))
                 self._pub_gt(ground_truth_to_cdr(k & 0xFFFFFFFF, self.sim.ground_truth()))

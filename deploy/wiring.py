@@ -416,7 +416,10 @@ def build_run(opts: RunOptions, *, wrap_bridge: Callable[[Parts], Bridge] | None
         sc = robot.safety
         rules = [SelfCollisionRule(pin_model, sc.self_collision_clearance_m, hard_m=sc.self_collision_hard_m,
                                    persist=sc.self_collision_persist),
-                 BalanceRule(pin_model, robot.safety.support_margin_m, standing=lambda: stand.done)]
+                 # standing: STAND's controller says it stands (a tool's own STAND controller, gvhc probe's pulses
+                 # on a hanging robot, has no support polygon unless it says so)
+                 BalanceRule(pin_model, robot.safety.support_margin_m,
+                             standing=lambda: bool(getattr(controllers[Mode.STAND], "done", False)))]
         if opts.osqp_filter:
             from gvhc.safety.osqp_filter import OsqpFilter
 

@@ -111,14 +111,15 @@ def up_in_frame(quat_wxyz: np.ndarray) -> np.ndarray:
 
 
 def imu_check(acc: np.ndarray, quat_wxyz: np.ndarray, model_up: np.ndarray, *, max_attitude_deg: float = 5.0,
-              max_model_deg: float = 15.0, g: float = 9.81) -> ImuCheck:
+              max_model_deg: float = 5.0, g: float = 9.81) -> ImuCheck:
     """acc (N, 3), quat (N, 4): the IMU while hanging still; model_up: world up in the IMU frame with the base
     upright (the model's mounting). A hanging robot's accelerometer reads +g up: along its attitude's up
-    within max_attitude_deg, along the model's within max_model_deg (a gantry hangs a robot a little tilted)."""
+    within max_attitude_deg, along the model's within max_model_deg (a gantry that hangs the robot tilted
+    by more fails it too: the line says so)."""
     a, q = np.mean(acc, axis=0), np.mean(quat_wxyz, axis=0)
     norm = float(np.linalg.norm(a))
     att, mod = _angle_deg(a, up_in_frame(q)), _angle_deg(a, model_up)
     ok = abs(norm - g) < 0.1 * g and att <= max_attitude_deg and mod <= max_model_deg
     line = (f"IMU: |acc| {norm:.2f} m/s^2, {att:.1f} deg from its attitude's up, {mod:.1f} deg from the model's "
-            f"up: {'ok' if ok else 'WRONG (mounting, frame or sign of the IMU differs from the model)'}")
+            f"up: {'ok' if ok else 'WRONG (the IMU mounting, frame or sign differs from the model, or the robot hangs tilted)'}")
     return ImuCheck(ok, norm, att, mod, line)

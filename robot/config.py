@@ -109,10 +109,12 @@ class SimWiring(_Strict):
     """How a simulated robot's motors are wired against the config, for testing tools that must find out
     (``gvhc probe``): only the virtual G1 (``gvhc sim-server``) applies it. ``swap``: pairs of joints whose
     commands go to each other's motor (each encoder still reports its own joint); ``flip``: joints whose motor
-    receives its command negated (targets q, dq and torque: it moves the other way)."""
+    receives its command negated (targets q, dq and torque: it moves the other way); ``imu_rpy_deg``: the IMU
+    mounted turned by these roll, pitch, yaw angles [deg, about x, y, z of the model's IMU site]."""
 
     swap: list[tuple[str, str]] = []
     flip: list[str] = []
+    imu_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @model_validator(mode="after")
     def _check(self) -> SimWiring:

@@ -288,3 +288,20 @@ def test_any_safety_verdict_aborts_the_session_to_damping(g1_cfg):
     first = int(np.argmax(rec.level > 0))
     assert rec.mode[first + 2] == int(Mode.DAMP) and np.all(rec.mode[first + 2:] == int(Mode.DAMP))
     assert any(e["kind"] == "mode" and "probe: abort" in e.get("reason", "") for e in rec.events)
+
+
+def test_imu_mount_turns_the_readings_into_the_mounted_frame():
+    from gvhc.bridges.imu_mount import ImuMount
+    from gvhc.probe.checks import up_in_frame
+    from gvhc.runtime.records import RobotState
+
+    robot = load_robot_config("tests/fixtures/g1_29dof_perturbed.yaml")
+    st = RobotState.packed_zeros(29)
+    st.quat_wxyz[:] = [1.0, 0.0, 0.0, 0.0]
+    st.acc[:] = [0.0, 0.0, 9.81]
+    st.gyro[:] = [0.0, 0.0, 1.0]
+    ImuMount(robot).apply(st)
+    c, s = np.cos(np.radians(8)), np.sin(np.radians(8))
+    np.testing.assert_allclose(st.acc, [0.0, 9.81 * s, 9.81 * c], atol=1e-9)  # gravity seen 8 deg off its z
+    np.testing.assert_allclose(up_in_frame(st.quat_wxyz), st.acc / 9.81, atol=1e-9)  # attitude and acc agree
+    assert not ImuMount(load_robot_config("g1_29dof")).active

@@ -1,6 +1,7 @@
 """gvhc probe end to end against a virtual G1 whose robot file differs from the nominal one
 (tests/fixtures/g1_29dof_perturbed.yaml: armature x1.5, friction, 6 ms of delay, a swapped pair, a flipped
-sign), over DDS on loopback: the probe names the swap and the sign before it fits anything, recovers the
+sign, the IMU turned 8 deg), over DDS on loopback: the probe names the swap, the sign and the IMU before it
+fits anything, recovers the
 file's numbers within the bounds below, and writes a robot-config delta that gvhc sim-server, gvhc run
 --bridge mujoco and gvhc check accept.
 
@@ -36,7 +37,7 @@ def test_probe_finds_the_perturbed_virtual_g1(tmp_path):
     try:
         probe = gvhc("probe", "--bridge", "dds", "--domain", str(dom), "--arm", "--joints", "left_leg",
                      "--out", str(out), "--config-out", str(delta), "--base-model", "resting", "--no-realtime",
-                     "--watchdog-ticks", "20", "--preflight-rate-hz", "200")
+                     "--watchdog-ticks", "20", "--preflight-rate-hz", "200", "--retries", "4")
         _, err = probe.communicate(timeout=240)
     finally:
         stop(server)
@@ -45,11 +46,16 @@ def test_probe_finds_the_perturbed_virtual_g1(tmp_path):
     swap = next(i for i, x in enumerate(lines) if x.startswith("gvhc probe: SWAP: left_shoulder_yaw_joint"))
     sign = next(i for i, x in enumerate(lines) if x.startswith("gvhc probe: SIGN: right_shoulder_yaw_joint"))
     fits = next(i for i, x in enumerate(lines) if x.startswith("gvhc probe: fits, "))
-    assert swap < fits and sign < fits, err  # named before anything is fitted
+    imu = next(i for i, x in enumerate(lines) if x.startswith("gvhc probe: IMU:"))
+    assert swap < fits and sign < fits and imu < fits, err  # named before anything is fitted
+    assert "WRONG" in lines[imu], lines[imu]  # the IMU turned 8 deg against the model
     report = json.loads((out / "probe.json").read_text())
     w = report["checks"]["wiring"]
     assert w["swaps"] == [["left_shoulder_yaw_joint", "left_elbow_joint"]] and w["flipped"] == ["right_shoulder_yaw_joint"]
-    assert w["moved"] == [] and w["unclear"] == [] and report["checks"]["imu"]["ok"]
+    assert w["moved"] == [] and w["unclear"] == []
+    imu_check = report["checks"]["imu"]
+    assert not imu_check["ok"] and imu_check["tilt_vs_attitude_deg"] < 1.0
+    assert imu_check["tilt_vs_model_deg"] == pytest.approx(8.0, abs=1.0)
     assert (out / "probe.html").read_text().count("<svg") == 12  # q and torque for each of the six joints
 
     truth = load_robot_config(PERTURBED)
