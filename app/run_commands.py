@@ -170,11 +170,13 @@ def cmd_sim_server(a: argparse.Namespace) -> int:
     pd_model = _sim_pd_model(a)
     print(f"virtual G1 ({robot.name}, {pd_model} PD) serving rt/lowstate over {a.transport} ({rt_report.line()})",
           file=sys.stderr, flush=True)
-    st = serve(robot, tr, duration_s=a.duration, mode_machine=a.mode_machine, cmd_timeout_s=a.cmd_timeout,
-               remote=remote, initial_pose=a.initial_pose, status_path=a.status_json,
-               sim=SimOptions(scene=a.scene, pd_model=pd_model), gantry=gantry, release_after_s=release_after_s,
-               gantry_lift_m=a.gantry_lift)
-    adopter.stop()
+    try:
+        st = serve(robot, tr, duration_s=a.duration, mode_machine=a.mode_machine, cmd_timeout_s=a.cmd_timeout,
+                   remote=remote, initial_pose=a.initial_pose, status_path=a.status_json,
+                   sim=SimOptions(scene=a.scene, pd_model=pd_model), gantry=gantry,
+                   release_after_s=release_after_s, gantry_lift_m=a.gantry_lift)
+    finally:
+        adopter.stop()
     refused = ", ".join(f"{k} {v}" for k, v in sorted(st.refused.items())) or "none"
     print(f"virtual G1: {st.ticks} ticks, {st.commands_applied} commands applied, {st.dropped_bad_crc} bad CRC, "
           f"{st.dropped_mode_machine} wrong mode_machine, {st.commands_refused} refused ({refused}), "

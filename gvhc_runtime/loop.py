@@ -73,7 +73,8 @@ class LoopStats:
     policy_tick: np.ndarray = field(init=False)
     mode: np.ndarray = field(init=False)
     # (n, 10) per tick: the simulator's base pose pos_w (3), quat_wxyz (4), lin_vel_b (3), or only the
-    # IMU's orientation (NaN elsewhere) where there is no ground truth; one copy per tick, read at the end
+    # IMU's orientation (NaN elsewhere) where there is no ground truth; one copy per tick, read at the end.
+    # float32: 40 bytes a tick (72 MB of locked memory an hour at 500 Hz), ample for heights and tilts
     pose: np.ndarray = field(init=False)
     ticks: int = 0
     first_tick_wall: float | None = None  # time.time() at the first tick, for start-up measurements
@@ -91,7 +92,7 @@ class LoopStats:
         self.compute_s = np.zeros(self.n)
         self.policy_tick = np.zeros(self.n, dtype=bool)
         self.mode = np.zeros(self.n, dtype=np.int8)
-        self.pose = np.full((self.n, 10), np.nan)
+        self.pose = np.full((self.n, 10), np.nan, dtype=np.float32)
 
     @property
     def base_z(self) -> np.ndarray:
@@ -105,7 +106,8 @@ class LoopStats:
 
     @property
     def tilt(self) -> np.ndarray:
-        """(n,) angle of the pelvis (or, without ground truth, the IMU) from upright [rad]."""
+        """(n,) angle of the pelvis (or, without ground truth, the IMU) from upright [rad]; computed over the
+        whole array at each access: for the summary, not for a monitor during the run."""
         return tilt_angles(self.pose[:, 3:7])
 
 
@@ -375,7 +377,7 @@ class Runtime:
         st.policy_tick[i] = ran
         st.mode[i] = int(self.machine.mode)
         if gt is not None:
-            np.concatenate((gt.pos_w, gt.quat_wxyz, gt.lin_vel_b), out=st.pose[i])
+            np.concatenate((gt.pos_w, gt.quat_wxyz, gt.lin_vel_b), out=st.pose[i], casting="same_kind")
         else:
             st.pose[i, 3:7] = state.quat_wxyz
         st.ticks = i + 1

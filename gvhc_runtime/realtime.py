@@ -14,8 +14,9 @@ creating thread's scheduling:
    on the tick's CPU, so an arriving state preempts the tick thread's final spin instead of waiting
    behind it; the main thread drops to ``priority``: it is the tick thread now.
 3. ``ThreadAdopter``: threads started later (Zenoh starts a link's tx/rx runtimes when the peer connects,
-   and a Python callback thread per subscriber declared after step 2) are raised within a second: the
-   transport's to ``priority + 1``, the process's own Python helpers (``HELPER_THREADS``) to ``priority - 1``.
+   and a Python callback thread per subscriber declared after step 2) are raised within a second: native
+   threads (a transport's) to ``priority + 1``, Python threads (the status writer, a subscriber's callback
+   thread) to ``priority - 1``, so a busy one can never starve the tick.
    Left at normal priority beside CPU hogs, the virtual G1's Zenoh tx thread sent its states late and its
    loop stalled on the GIL held by a preempted thread: the runtime damped on stale state (measured).
 
@@ -40,9 +41,6 @@ from gvhc.runtime.errors import GvhcError
 MCL_CURRENT, MCL_FUTURE = 1, 2
 SWITCH_INTERVAL_S = 0.0002
 ADOPT_EVERY_S = 1.0
-# Python threads of this project that do only housekeeping: real-time one below the tick thread, so a CPU hog
-# can never preempt them while they hold the GIL the tick thread is waiting for, and they never delay a tick
-HELPER_THREADS = frozenset({"status-file", "rt-adopter"})
 DEFAULT_PRIORITY = 45
 
 GRANT_HINT = ("grant it: as root, or put '<user> - rtprio 95' and '<user> - memlock unlimited' in "
@@ -67,8 +65,8 @@ class RealtimeOptions:
 
     def validate(self, where: str = "--rt-priority") -> None:
         lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
-        if not lo <= self.priority < hi:  # priority + 1 goes to the receive threads
-            raise GvhcError(f"{where} {self.priority}: expected {lo}..{hi - 1} (SCHED_FIFO)")
+        if not lo < self.priority < hi:  # priority + 1 goes to the receive threads, priority - 1 to helpers
+            raise GvhcError(f"{where} {self.priority}: expected {lo + 1}..{hi - 1} (SCHED_FIFO)")
         n = os.cpu_count() or 1
         if self.cpu is not None and not -1 <= self.cpu < n:
             raise GvhcError(f"--cpu {self.cpu}: this computer has CPUs 0..{n - 1} (-1: no pinning)")
@@ -86,7 +84,7 @@ class RealtimeReport:
     problems: list[str] = field(default_factory=list)
     receive_threads: list[str] = field(default_factory=list)  # threads raised to receive_priority (by name)
     receive_cpus: list[int] = field(default_factory=list)  # where they run: off the tick's CPU when possible
-    helper_threads: list[str] = field(default_factory=list)  # raised to priority - 1 (HELPER_THREADS)
+    helper_threads: list[str] = field(default_factory=list)  # Python threads started later: priority - 1
     _threads_before: set[int] = field(default_factory=set, repr=False)
     _handled: set[int] = field(default_factory=set, repr=False)
 
@@ -191,22 +189,32 @@ def enter_tick(opts: RealtimeOptions, rep: RealtimeReport) -> RealtimeReport:
 
 
 def adopt_new_threads(rep: RealtimeReport) -> list[str]:
-    """Raise every thread this process started since ``prepare`` and not yet handled: the process's own
-    helpers (``HELPER_THREADS``) to the tick priority - 1, every other one (the transport's) to the receive
-    priority. Without RESET_ON_FORK, so the threads a transport thread starts inherit its priority at once.
-    Returns the names of the threads raised."""
+    """Raise every thread this process started since ``prepare`` and not yet handled. A native thread (a
+    transport's: Zenoh's link runtimes, Cyclone's) gets the receive priority, as at ``enter_tick``; a Python
+    thread (a status writer, a subscriber's callback thread) one below the tick: still never preempted by a
+    normal process while it holds the GIL the tick thread waits for, and never ahead of the tick itself,
+    so a busy one cannot starve it. Without RESET_ON_FORK, so a transport thread's own new threads inherit
+    its priority at once. Returns the names of the threads raised; a refusal goes to ``rep.problems``."""
     if rep.policy != "SCHED_FIFO":
         return []
-    names = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+    python = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+    # a Python thread between its start and its first instruction is not listed yet: it waits for the next pass
+    starting = bool(getattr(threading, "_limbo", None))
     raised = []
     for tid in sorted(_thread_ids() - rep._threads_before - rep._handled):
+        name = python.get(tid)
+        if name is None and starting:
+            continue
         rep._handled.add(tid)
-        name = names.get(tid) or _thread_name(tid)
-        helper = name in HELPER_THREADS
-        prio = max(rep.priority - 1, 1) if helper else rep.receive_priority
+        helper = name is not None
+        prio = rep.priority - 1 if helper else rep.receive_priority
+        name = name or _thread_name(tid)
         try:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
-        except (OSError, ProcessLookupError):  # a thread that has ended meanwhile
+        except ProcessLookupError:  # a thread that has ended meanwhile
+            continue
+        except OSError as e:
+            rep.problems.append(f"thread {name!r}: SCHED_FIFO {prio} refused ({e.strerror})")
             continue
         (rep.helper_threads if helper else rep.receive_threads).append(name)
         raised.append(name)

@@ -30,8 +30,8 @@ class StatusFile:
             self._cv.notify()
 
     def _run(self) -> None:
-        # in a real-time process realtime.ThreadAdopter runs this thread one below the tick thread (it is
-        # in HELPER_THREADS by its name): a CPU hog never preempts it while it holds the GIL
+        # in a real-time process realtime.ThreadAdopter runs this thread one below the tick thread: a CPU hog
+        # never preempts it while it holds the GIL
         while True:
             with self._cv:
                 while self._text is None and not self._closed:

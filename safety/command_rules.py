@@ -294,6 +294,9 @@ class RepeatedCommand:
         self._effort = cfg.effort_limit * shrink
         self._max_step = cfg.safety.max_target_step_rad * shrink
         self._raw = np.empty((5, n))  # the controller's command as the last full judgement received it
+        self._raw_bits = self._raw.view(np.uint64)
+        self._cmd_packed: np.ndarray | None = None
+        self._cmd_bits = self._raw_bits
         self._sent = np.empty((5, n))  # what that judgement sent
         self._verdicts: tuple[Verdict, ...] = ()
         self._valid = False
@@ -336,7 +339,10 @@ class RepeatedCommand:
         if not self._valid or self._version != self._rate.version or cmd.packed is None or state.qdq is None:
             return None
         raw = self._raw
-        if not all_true(np.equal(cmd.packed, raw, out=self._same).ravel()):
+        # to the bit (+0.0 and -0.0 differ, NaN equals nothing it could be judged by: it is never remembered)
+        if cmd.packed is not self._cmd_packed:  # the loop hands over one buffer: its bit view is made once
+            self._cmd_packed, self._cmd_bits = cmd.packed, cmd.packed.view(np.uint64)
+        if not all_true(np.equal(self._cmd_bits, self._raw_bits, out=self._same).ravel()):
             return None
         # the torque row of QuickCommandCheck, operation for operation
         d, tau = self._d, self._tau

@@ -32,7 +32,8 @@ class CommandRule(Protocol):
 
 
 class ModelRule(Protocol):
-    """A rule that needs the mode (e.g. balance only while standing) and may only flag, never clamp. A rule
+    """A rule that needs the mode (e.g. balance only while standing). It flags; one that also corrects the
+    command in place (the OSQP filter) says so with a verdict, so a tick it changed is never repeated. A rule
     with a ``bind_rate_reference(fn)`` method is given the layer's own last-sent-target reference (one memory
     of what went out, kept by the rate limit)."""
 
@@ -153,12 +154,16 @@ class SafetyLayer:
                     self._torque.apply(state, cmd)
                     self._rate.sent(cmd)
                     return decide(tuple(verdicts))
-        if repeated is None:
+        if len(verdicts) == n_rules:  # the model rules left cmd as the command rules made it
+            if repeated is not None:
+                return self._repeat_decision(repeated)
             self._rate.sent(cmd)
-            self._repeat.remember(cmd, verdicts[:n_rules])
-        elif len(verdicts) == n_rules:
-            return self._repeat_decision(repeated)
-        return decide(tuple(verdicts)) if verdicts else CLEAR
+            self._repeat.remember(cmd, verdicts)
+            return decide(tuple(verdicts)) if verdicts else CLEAR
+        # a model rule flagged, and may have moved cmd (the OSQP filter does): remember what goes out, and
+        # judge the next tick in full
+        self._rate.sent(cmd)
+        return decide(tuple(verdicts))
 
     def _repeat_decision(self, verdicts: tuple[Verdict, ...]) -> Decision:
         if not verdicts:

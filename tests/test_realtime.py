@@ -54,13 +54,19 @@ def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
         "o = RealtimeOptions(priority=30, cpu=0)\n"
         "r = prepare(o, 'runtime')\n"
         "recv = os.sched_getparam(0).sched_priority\n"
-        "import threading; ev = threading.Event(); th = threading.Thread(target=ev.wait, name='rx'); th.start()\n"
+        "import threading; ev = threading.Event(); th = threading.Thread(target=ev.wait, name='helper'); th.start()\n"
+        "from cyclonedds.domain import DomainParticipant\n"
+        f"dp = DomainParticipant({210 + os.getpid() % 20})  # Cyclone's own native threads, at normal priority\n"
         "enter_tick(o, r)\n"
-        "rx = os.sched_getparam(th.native_id).sched_priority; rx_cpus = sorted(os.sched_getaffinity(th.native_id))\n"
+        "helper = os.sched_getparam(th.native_id).sched_priority\n"
+        "py = {t.native_id for t in threading.enumerate()}\n"
+        "native = {int(t): os.sched_getparam(int(t)).sched_priority for t in os.listdir('/proc/self/task')"
+        " if int(t) in r._handled and int(t) not in py}\n"
+        "rx_cpus = sorted({c for t in native for c in os.sched_getaffinity(t)})\n"
         "ev.set(); th.join()\n"
         "print(json.dumps({'report': r.to_dict(), 'recv': recv, 'tick': os.sched_getparam(0).sched_priority,"
-        " 'policy': os.sched_getscheduler(0), 'cpus': sorted(os.sched_getaffinity(0)), 'rx': rx,"
-        " 'rx_cpus': rx_cpus}))\n"
+        " 'policy': os.sched_getscheduler(0), 'cpus': sorted(os.sched_getaffinity(0)), 'helper': helper,"
+        " 'native': sorted(native.values()), 'rx_cpus': rx_cpus}))\n"
     )
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
@@ -71,8 +77,10 @@ def test_prepare_gets_fifo_affinity_and_locked_memory_where_allowed():
     assert rep["realtime"] and rep["problems"] == []
     assert got["policy"] & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO and got["recv"] == 31 and got["tick"] == 30 and got["cpus"] == [0]
     assert "SCHED_FIFO 30 (receive threads 31) on CPU 0, memory locked" == rep["line"]
-    # a thread the build started (as Cyclone starts its receive threads) gets the receive priority
-    assert got["rx"] == 31 and len(rep["receive_threads"]) == 1
+    # the threads the build started: Cyclone's (native) at the receive priority, a Python one below the tick
+    assert got["native"] and set(got["native"]) == {31}, got["native"]
+    assert got["helper"] == 29 and rep["helper_threads"] == ["helper"]
+    assert {"recv", "tev"} <= set(rep["receive_threads"]), rep["receive_threads"]
     assert got["rx_cpus"] == rep["receive_cpus"] == [0]  # on the tick's CPU, one above it
 
 
@@ -161,9 +169,9 @@ def test_the_exit_status_says_when_safety_damped_or_the_robot_fell(tmp_path):
 
 def test_threads_started_after_the_build_join_real_time_a_zenoh_link_s_included(tmp_path):
     """A Zenoh session listening in a real-time process: the link threads it starts when a peer connects
-    (after enter_tick) and a subscriber's Python callback thread are raised to the receive priority, the
-    process's own helper threads one below the tick; nothing started after prepare stays at normal
-    priority (beside CPU hogs such a thread made the virtual G1 stall)."""
+    (after enter_tick) are raised to the receive priority, the Python threads (the status writer, the
+    adopter, a subscriber's callback thread) one below the tick; nothing started after prepare stays at
+    normal priority (beside CPU hogs such a thread made the virtual G1 stall)."""
     from tests.wire_helpers import free_port
 
     port = free_port()
@@ -206,8 +214,10 @@ def test_threads_started_after_the_build_join_real_time_a_zenoh_link_s_included(
     assert got["got"] > 0, "the peer's samples arrived"
     normal = {k: v for k, v in got["threads"].items() if v[0] != os.SCHED_FIFO}
     assert not normal, f"threads left at normal priority: {normal}"
-    assert sorted(got["helpers"]) == ["rt-adopter", "status-file"]
+    assert {"rt-adopter", "status-file"} <= set(got["helpers"]), got["helpers"]  # and the callback thread
     prios = {k.split(":", 1)[1]: v[1] for k, v in got["threads"].items()}
     assert {n for n in prios if n.startswith(("tx-", "rx-"))}, f"no link threads seen: {prios}"
     assert all(p == 31 for n, p in prios.items() if n.startswith(("tx-", "rx-", "acc-", "net-")))
-    assert sorted(v[1] for v in got["threads"].values()).count(29) == 2  # the two helpers, below the tick (30)
+    # Python threads (the helpers, the subscriber's callback thread) below the tick (30), nothing above 31
+    assert sorted(v[1] for v in got["threads"].values()).count(29) == len(got["helpers"]) >= 3
+    assert max(v[1] for v in got["threads"].values()) == 31

@@ -4,10 +4,12 @@ is judged as the rules would judge it, to the bit, while only its torque is reco
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gvhc.robot.config import load_robot_config
 from gvhc.runtime.records import JointCommand, Mode, RobotState
 from gvhc.safety.layer import SafetyLayer
+from gvhc.safety.verdict import Level, Verdict
 
 CFG = load_robot_config("g1_29dof")
 N = CFG.n
@@ -42,12 +44,30 @@ def _raw(rng: np.random.Generator, kind: str) -> np.ndarray:
     if kind == "fast":  # a feed-forward past the velocity limit on a few joints
         dq[rng.choice(N, size=3, replace=False)] = rng.choice([-1.0, 1.0], 3) * 60.0
     tau = rng.normal(0.0, 1.0, N)
+    tau[rng.choice(N, size=3, replace=False)] = 0.0  # zeros whose sign a controller may flip between ticks
     return np.stack([q, dq, tau, kp, kd])
 
 
-def test_a_repeated_command_is_judged_exactly_as_the_rules_judge_it():
+class _Shift:
+    """A model rule that corrects the command in place on some ticks (as the OSQP filter does), from the
+    state, and damps now and then."""
+
+    def check(self, state: RobotState, cmd: JointCommand, mode: Mode) -> Verdict | None:
+        if state.tick % 5 == 0 and np.isfinite(state.q[15]) and cmd.kp[15] > 0:
+            cap = state.q[15] - 0.7  # more than the rate limit's step: a repeat from a stale memory would show
+            if cmd.q[15] > cap:
+                cmd.q[15] = cap
+                return Verdict(Level.CLAMPED, "shift", "moved the waist target")
+        if state.tick % 97 == 0:
+            return Verdict(Level.DAMP, "balance", "a damping verdict")
+        return None
+
+
+@pytest.mark.parametrize("model_rules", [False, True], ids=["command rules", "a model rule that clamps"])
+def test_a_repeated_command_is_judged_exactly_as_the_rules_judge_it(model_rules):
     rng = np.random.default_rng(7)
-    fast, full = SafetyLayer(CFG), SafetyLayer(CFG)
+    rules = (lambda: [_Shift()]) if model_rules else (lambda: [])
+    fast, full = SafetyLayer(CFG, rules()), SafetyLayer(CFG, rules())
     full._repeat.repeat = lambda state, cmd: None  # the reference: every tick through the rules
     kinds = ["inside", "past_limit", "jump", "limp", "nan", "fast", "inside", "past_limit", "past_limit"]
     tick, repeats = 0, [0]
@@ -65,19 +85,22 @@ def test_a_repeated_command_is_judged_exactly_as_the_rules_judge_it():
         for _ in range(rng.integers(1, 11)):  # a policy holds its target for up to 10 ticks
             tick += 1
             state = _state(rng, np.nan_to_num(raw[0]), spread, tick)
-            a, b = JointCommand.from_packed(raw.copy()), JointCommand.from_packed(raw.copy())
+            given = raw.copy()
+            if rng.random() < 0.2:  # equal in value, not to the bit: judged again
+                given[2][given[2] == 0.0] = -0.0
+            a, b = JointCommand.from_packed(given.copy()), JointCommand.from_packed(given.copy())
             da = fast.filter(state, a, Mode.RUN)
             db = full.filter(state, b, Mode.RUN)
-            np.testing.assert_array_equal(a.packed, b.packed)
+            assert a.packed.tobytes() == b.packed.tobytes()  # to the bit, signed zeros included
             assert [(v.code, v.message, v.joints) for v in da.verdicts] == \
                 [(v.code, v.message, v.joints) for v in db.verdicts]
             assert da.force == db.force
-            np.testing.assert_array_equal(fast._rate.prev_q, full._rate.prev_q)
+            assert fast._rate.prev_q.tobytes() == full._rate.prev_q.tobytes()
         if block % 37 == 0:  # damping in between (the stop path): the memory of the last target changes
             for layer in (fast, full):
                 d = layer.damping(state)
                 layer.filter(state, d, Mode.DAMP)
-    assert repeats[0] > 500, "the sequence must exercise the repeat path"
+    assert repeats[0] > 300, "the sequence must exercise the repeat path"
 
 
 def test_the_repeat_path_follows_a_joint_limit_clamp_and_gives_it_up_when_the_torque_fails():
