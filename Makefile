@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup setup-mjlab mjlab-fixtures test demo bench bench-reconstruct bench-train clean
+.PHONY: setup setup-mjlab mjlab-fixtures test demo bench bench-reconstruct bench-train train-gpu clean
 
 setup: $(STAMP)
 
@@ -50,6 +50,20 @@ test: setup
 
 demo: setup
 	bash scripts/demo.sh
+
+# the GPU run of issue 19: train the demo's recovered reference with mjlab (GPUS=0, 0,1 or all; empty: the CPU
+# path, said plainly), evaluate it in gvhc run on the run's scene_reference.xml, and copy it to policies/ with
+# its sidecar (reference sha256, figures) only when accepted; make demo then deploys it for that reference
+RUN ?= out/demo/run
+GPUS ?= 0
+# ENVS empty: 4096 environments on a GPU, 8 on the CPU
+ENVS ?=
+ITERATIONS ?= 30000
+MINUTES ?=
+train-gpu: setup setup-mjlab
+	$(VENV)/bin/gvhc train-gpu $(RUN) --gpus "$(GPUS)" --iterations $(ITERATIONS) \
+		$(if $(ENVS),--num-envs $(ENVS) )$(if $(MINUTES),--max-minutes $(MINUTES) )--command \
+		"make train-gpu RUN=$(RUN) GPUS=$(GPUS) ENVS=$(ENVS) ITERATIONS=$(ITERATIONS) MINUTES=$(MINUTES)"
 
 bench: setup
 	$(PY) bench/run_all.py

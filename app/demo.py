@@ -6,7 +6,9 @@
   4. evaluate both against the benchmark's ground truth
   5. start the virtual G1 in the recovered scene, its own process, over DDS on loopback, and run the runtime
      against it: the remote presses Start, A, Select (PASSIVE -> STAND -> RUN -> DAMP); in RUN the walking
-     policy is steered along the recovered root path, through the safety layer; MCAP log
+     policy is steered along the recovered root path, through the safety layer (or, when OUT's reference has
+     a tracking policy trained on it under policies/, by its sidecar's sha256, that policy tracks the motion);
+     MCAP log
   6. the HTML report of the log (and a Foxglove layout)
 Every step runs a `gvhc` command (what a user would type); its output is shown and kept in OUT/logs/.
 The headline numbers go to OUT/summary.json and the terminal.
@@ -31,11 +33,13 @@ from pathlib import Path
 import numpy as np
 
 from gvhc.deploy.host_stall import host_stall_ending
+from gvhc.offline.train.policy_sidecar import Selection, find_tracking_policy
 from gvhc.runtime import spatial
 from gvhc.runtime.errors import GvhcError
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "unitree_rl_gym_g1.onnx"
+POLICIES = ROOT / "policies"  # a tracking policy trained on the recovered reference, with its sidecar (make train-gpu)
 
 
 class DemoError(GvhcError):
@@ -60,6 +64,7 @@ class DemoOptions:
     after_s: float = 1.5  # logged after Select (DAMP)
     domain: int | None = None  # DDS domain (default: one per process)
     live: str | None = None  # "[HOST:]PORT": also stream the deployment to Foxglove (gvhc run --live)
+    policies: Path = POLICIES  # where a tracking policy for the recovered reference is looked for
 
 
 @dataclass
@@ -255,7 +260,13 @@ def _status(path: Path) -> dict | None:
         return None
 
 
-def deploy_once(d: Demo, scene: Path, reference: Path, pl: Plan, domain: int) -> None:
+def policy_args(choice: Selection, reference: Path) -> list:
+    """gvhc run's policy options: the trained tracking policy alone (it plays the reference it holds), else the
+    walking policy steered along the recovered path."""
+    return ["--policy", choice.policy] if choice.policy else ["--policy", POLICY, "--follow", reference]
+
+
+def deploy_once(d: Demo, scene: Path, reference: Path, pl: Plan, domain: int, policy: list) -> None:
     """The dry run: the virtual G1 and the runtime, each in its own process under real-time scheduling,
     the robot's own watchdog and command timeout. Raises DemoError with what happened when the runtime
     did not run the whole remote sequence (a host stall is reported with both processes' figures, never
@@ -279,7 +290,7 @@ def deploy_once(d: Demo, scene: Path, reference: Path, pl: Plan, domain: int) ->
         d.say(f"    virtual G1 up (domain {domain}, remote {pl.remote}); the runtime starts at its t = "
               f"{t_launch:.1f} s")
         args = ["run", "--bridge", "dds", "--domain", str(domain), "--arm", "--operator", "remote",
-                "--sim-ground-truth", "--policy", POLICY, "--follow", reference,
+                "--sim-ground-truth", *policy,
                 # the runtime's clock starts after its start-up and pre-flight, so it outlives the remote's
                 # Select; the 3 s after it log the damping
                 "--duration", f"{pl.end - t_launch + 3.0:.1f}", "--log", out / "run.mcap",
@@ -327,16 +338,22 @@ def deploy(d: Demo) -> dict:
     from gvhc.offline.deploy_scene import write_deploy_scene
 
     o = d.opts
-    s = d.step("deploy", "the virtual G1 in the recovered scene (its own process, DDS on loopback); the runtime "
-                         "against it: remote Start, A, Select; in RUN the walking policy follows the recovered path")
-    scene = write_deploy_scene(d.run_dir)
     reference = d.run_dir / "reference.npz"
+    choice = find_tracking_policy(reference, o.policies)
+    s = d.step("deploy", "the virtual G1 in the recovered scene (its own process, DDS on loopback); the runtime "
+                         "against it: remote Start, A, Select; in RUN " + ("the trained policy tracks the recovered "
+                         "motion" if choice.policy else "the walking policy follows the recovered path"))
+    d.say(f"    policy: {choice.line}")
+    scene = write_deploy_scene(d.run_dir)
     path = load_root_path(reference)
     d.say(f"    scene {scene}; recovered root path {path.length:.2f} m in {path.duration_s:.1f} s")
     domain = o.domain if o.domain is not None else 100 + os.getpid() % 100
     pl = plan(o, path.duration_s, o.start_at_s)
-    deploy_once(d, scene, reference, pl, domain)
-    result = deployment_result(d, pl, scene)
+    deploy_once(d, scene, reference, pl, domain, policy_args(choice, reference))
+    result = {**deployment_result(d, pl, scene), "policy": {
+        "tracking_policy": str(choice.policy) if choice.policy else None,
+        "sidecar": str(choice.sidecar) if choice.sidecar else None,
+        "reference_sha256": choice.reference_sha256, "line": choice.line}}
     d.say(f"    while driven (STAND, RUN): fell {result['fell']}, lowest pelvis {_g(result['min_base_height_m'])} m, "
           f"largest tilt {_g(result['max_tilt_rad'])} rad (the runtime's own min_base_height above also "
           f"counts the DAMP after Select, where the G1 sinks as the real one does)")
@@ -429,6 +446,7 @@ def write_summary(d: Demo, gt: Path, cached: bool, recon: dict, motion: dict, de
         "synthetic_video_cached": cached,
         "reconstruction": {k: recon.get(k) for k in RECON_KEYS},
         "motion": {k: motion.get(k) for k in MOTION_KEYS},
+        "policy": dep["policy"],
         "path_following": f,
         "deployment": dep,
         "headline": {
@@ -461,6 +479,7 @@ def print_summary(d: Demo, s: dict) -> None:
         f"{_g(h['reconstruction_chamfer_m'])} m, scale error {_g(h['reconstruction_scale_err_rel'])}")
     say(f"  motion          joint MAE {_g(h['motion_joint_mae_deg'])} deg, root position error "
         f"{_g(h['motion_root_pos_err_m'])} m")
+    say(f"  policy          {s['policy']['line']}")
     say(f"  path following  cross-track mean {_g(h['path_cross_track_m_mean'])} m, max "
         f"{_g(h['path_cross_track_m_max'])} m, progress {_g(h['path_progress'])}, final distance to the end "
         f"{_g(h['path_final_distance_to_end_m'])} m")
@@ -526,10 +545,12 @@ def parse_args(argv: list[str] | None = None) -> DemoOptions:
                    "virtual G1 is up]")
     p.add_argument("--domain", type=int, default=None, help="DDS domain id (default: 100 + pid %% 100)")
     p.add_argument("--live", metavar="[HOST:]PORT", help="stream the deployment to Foxglove (WebSocket, loopback)")
+    p.add_argument("--policies", type=Path, default=dflt.policies, help="where a trained tracking policy for the "
+                   "recovered reference is looked for (a sidecar JSON with its sha256; make train-gpu)")
     a = p.parse_args(argv)
     return DemoOptions(out=a.out, scene=a.scene, frames=a.frames, fps=a.fps, width=a.width, height=a.height,
                        seed=a.seed, gaps=a.gaps, videos=not a.no_videos, start_at_s=a.start_at, domain=a.domain,
-                       live=a.live)
+                       live=a.live, policies=a.policies)
 
 
 HOST_STALL_EXIT = 3  # every step ran; the dry run was ended safe by a measured host stall (reported)

@@ -82,6 +82,8 @@ def test_the_headline_numbers_are_there_and_sane(demo):
     assert h["reconstruction_ate_m"] < 0.05 and h["reconstruction_scale_err_rel"] < 0.05
     assert h["motion_joint_mae_deg"] < 15 and h["motion_root_pos_err_m"] < 0.15
     assert json.loads((out / "eval_reconstruction.json").read_text())["frames"] == 24
+    # no trained tracking policy for this reference under policies/: the path follower, said in one line
+    assert s["policy"]["line"].startswith("no trained tracking policy for this reference (sha256 ")
     if s["deployment"]["host_stall"]:  # the dry run was damped part-way: its path figures are partial
         return
     # the recovered path is ~0.4 m (1 s of video). Over DDS on a shared 2-core host the virtual G1 stalls for

@@ -52,6 +52,19 @@ def _train_mjlab(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_gpu(a: argparse.Namespace) -> int:
+    import shlex
+    import sys
+
+    from gvhc.offline.train.gpu_run import POLICIES, train_gpu
+
+    train_gpu(a.run_dir, gpus=a.gpus, num_envs=a.num_envs, iterations=a.iterations, max_minutes=a.max_minutes,
+              resume=a.resume, seed=a.seed, out=a.out, policies=a.policies or POLICIES,
+              command=a.command or shlex.join(["gvhc", *sys.argv[1:]]),
+              say=lambda m: print(m, flush=True))
+    return 0
+
+
 def cmd_export(a: argparse.Namespace) -> int:
     from gvhc.offline.train.export import export_policy
 
@@ -100,6 +113,20 @@ def add_train_parsers(sub) -> None:
     t.add_argument("--out", type=Path, help="default RUN_DIR/train")
     t.add_argument("--resume", type=Path, help="a checkpoint of this run to continue from")
     t.set_defaults(func=cmd_train)
+
+    g = sub.add_parser("train-gpu", help="make train-gpu: train RUN_DIR's reference with mjlab on the GPUs, evaluate "
+                       "it on scene_reference.xml, and ship it to policies/ only when accepted")
+    g.add_argument("run_dir", type=Path)
+    g.add_argument("--gpus", help="0, 0,1 or all (default: none, the CPU path, said plainly)")
+    g.add_argument("--num-envs", type=int, help="default 4096 on a GPU, 8 on the CPU")
+    g.add_argument("--iterations", type=int, default=30000, help="mjlab's own default for the G1 tracking task")
+    g.add_argument("--max-minutes", type=float, help="stop training after this long (at an iteration boundary)")
+    g.add_argument("--resume", type=Path, help="a checkpoint (model_*.pt) to continue from")
+    g.add_argument("--seed", type=int, default=1)
+    g.add_argument("--out", type=Path, help="default RUN_DIR/train_mjlab")
+    g.add_argument("--policies", type=Path, help="where an accepted policy goes (default the project's policies/)")
+    g.add_argument("--command", help="how it was invoked, for the sidecar (make train-gpu passes its own line)")
+    g.set_defaults(func=cmd_train_gpu)
 
     e = sub.add_parser("export", help="a training checkpoint -> a single-file ONNX `gvhc run` reads alone")
     e.add_argument("checkpoint", type=Path)

@@ -23,6 +23,14 @@ ROOT = Path(__file__).resolve().parents[2]
 UPRIGHT_MIN_HEIGHT_M = 0.5  # pelvis; the G1 stands at about 0.78 m
 
 
+class PolicyNeverRan(GvhcError):
+    """gvhc run ended before RUN (the G1 fell or was damped in STAND): there is nothing to score."""
+
+    def __init__(self, log: Path, frames: int, exit_reason: str | None) -> None:
+        super().__init__(f"{log}: the policy never ran: gvhc run ended before RUN ({exit_reason or 'no exit reason'})")
+        self.frames, self.exit_reason = frames, exit_reason
+
+
 def evaluate_policy(policy: Path, out_dir: Path, stand_s: float = 2.0, pd_model: str = "implicit",
                     scene: Path | None = None) -> dict:
     out_dir = Path(out_dir)
@@ -51,7 +59,7 @@ def evaluate_policy(policy: Path, out_dir: Path, stand_s: float = 2.0, pd_model:
     ticks = data.policy["tick"][:T]
     k = len(ticks)
     if k == 0:
-        raise GvhcError(f"{log}: the policy never ran (no policy ticks)")
+        raise PolicyNeverRan(log, T, exit_reason)
     s = np.array([rows[int(t)] for t in ticks])
     g = np.array([gt_rows[int(t)] for t in ticks])
     q = data.state["q"][s]
