@@ -73,9 +73,10 @@ def run_fits(robot: RobotConfig, plan: ExcitePlan, rec: Recording, sim: Recordin
         use[a:b] = True
         cols = rec.cmd[:, :, slot]
         ok, ok_sim = use & rec.after_previous, use & sim.after_previous
-        d = fit_delay(cols, rec.q[:, slot], rec.dq[:, slot], rec.tau[:, slot], ok)
-        ds = fit_delay(cols, sim.q[:, slot], sim.dq[:, slot], sim.tau[:, slot], ok_sim)
-        tr = fit_tracking(cols, rec.q[:, slot], rec.dq[:, slot], rec.tau[:, slot], ok, int(round(d.shift_ticks)))
+        d = fit_delay(cols, rec.q[:, slot], rec.dq[:, slot], rec.tau[:, slot], ok, tick=rec.tick)
+        ds = fit_delay(cols, sim.q[:, slot], sim.dq[:, slot], sim.tau[:, slot], ok_sim, tick=sim.tick)
+        tr = fit_tracking(cols, rec.q[:, slot], rec.dq[:, slot], rec.tau[:, slot], ok, int(round(d.shift_ticks)),
+                          tick=rec.tick)
         dyn = fit_dynamics(*dynamics_samples(rigid, rec, slot, use, tick_dt))
         dyn_sim = fit_dynamics(*dynamics_samples(rigid, sim, slot, use, tick_dt))
         out.append(JointFit(slot, robot.joint_names[slot], d, ds, tr, dyn, dyn_sim, (a, b)))

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gvhc.controllers.stand import StandController
 from gvhc.probe.excitation import ExcitePlan, PulsePlan
+from gvhc.robot.config import RobotConfig
 from gvhc.runtime.contracts import Bridge, Clock, Machine
 from gvhc.runtime.records import NO_STEP_INFO, BasePose, JointCommand, Mode, RobotState, StepInfo
 
@@ -31,6 +33,22 @@ class PulseController:
         self.plan.torque(state.t - (self.t0 if self.t0 is not None else state.t), self._tau)
         np.copyto(out.tau, self._tau)
         return NO_STEP_INFO
+
+
+class HangingStand:
+    """STAND's controller of a fit session: the run's own jerk-limited move to the stand pose, for a robot that
+    hangs all along. It never says it stands (no ``done``): no support polygon, so the balance rule, which
+    judges a robot on its feet, stays out of it (from the IMU's attitude it would judge a hanging robot)."""
+
+    def __init__(self, robot: RobotConfig, tick_dt: float) -> None:
+        kp, kd = robot.gain_arrays("stand")
+        self._inner = StandController(robot.q_default, kp, kd, robot.stand, tick_dt)
+
+    def reset(self, state: RobotState) -> None:
+        self._inner.reset(state)
+
+    def step(self, state: RobotState, out: JointCommand) -> StepInfo:
+        return self._inner.step(state, out)
 
 
 class ExciteController:

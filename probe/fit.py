@@ -19,7 +19,7 @@ import numpy as np
 
 @dataclass(frozen=True, slots=True)
 class DelayFit:
-    shift_ticks: float  # sub-tick (parabola through the best integer shift and its neighbours)
+    shift_ticks: float  # the best integer shift plus the fraction of a tick the best mixture with a neighbour says
     rms: float  # torque error at the best integer shift [N m]
     errors: tuple[float, ...]  # rms per integer shift 0 .. max_shift
 
@@ -31,33 +31,53 @@ def previous(x: np.ndarray) -> np.ndarray:
     return out
 
 
-def _law(cmd: np.ndarray, q: np.ndarray, dq: np.ndarray, s: int) -> np.ndarray:
-    """Motor torque for samples s.. with the command s ticks earlier: cmd (N, 5) rows q*, dq*, tau, kp, kd."""
-    c = cmd[: cmd.shape[0] - s] if s else cmd
-    return c[:, 3] * (c[:, 0] - q[s:]) + c[:, 4] * (c[:, 1] - dq[s:]) + c[:, 2]
+def command_index(tick: np.ndarray, shift: int) -> np.ndarray:
+    """(N,) for each sample k, the index of the last command computed from a state at least ``shift`` robot
+    ticks older (tick: the robot tick of each sample's state, non-decreasing; a command is computed from its
+    sample's state); -1 where there is none. On the robot's own clock, so the runtime's jitter (a state read
+    a tick late, a tick skipped) does not blur the delay."""
+    return np.searchsorted(tick, tick - shift, side="right") - 1
+
+
+def _law(cmd: np.ndarray, q: np.ndarray, dq: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Motor torque of each sample under the command cmd[idx] (rows q*, dq*, tau, kp, kd)."""
+    c = cmd[np.maximum(idx, 0)]
+    return c[:, 3] * (c[:, 0] - q) + c[:, 4] * (c[:, 1] - dq) + c[:, 2]
 
 
 def fit_delay(cmd: np.ndarray, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, use: np.ndarray,
-              max_shift: int = 20) -> DelayFit:
-    """cmd (N, 5): the command sent at each tick; q, dq, tau (N,): the state read at each tick; use (N,) bool:
-    samples to count (fresh states inside the segment)."""
+              max_shift: int = 20, tick: np.ndarray | None = None) -> DelayFit:
+    """cmd (N, 5): the command sent at each sample; q, dq, tau (N,): the state read there; use (N,) bool:
+    samples to count (each the robot tick after the one before, inside the segment); tick (N,): the robot
+    ticks of the states (None: one per sample). The shift is in robot ticks."""
     q, dq = previous(q), previous(dq)
     N = q.shape[0]
     if N <= max_shift + 2:
         raise ValueError(f"fit_delay: {N} samples, need more than max_shift + 2 = {max_shift + 2}")
+    tick = np.arange(N) if tick is None else np.asarray(tick)
+    first = np.searchsorted(tick, tick[0] + max_shift)  # every shift has a command from here on
+    u = use.copy()
+    u[:first] = False
     errs = []
     for s in range(max_shift + 1):
-        u = use[max_shift:]
-        e = (tau[max_shift:] - _law(cmd, q, dq, s)[max_shift - s:])[u]
+        e = (tau - _law(cmd, q, dq, command_index(tick, s)))[u]
         errs.append(float(np.sqrt(np.mean(e * e))) if e.size else float("inf"))
     E = np.array(errs)
     k = int(np.argmin(E))
-    shift = float(k)
-    if 0 < k < max_shift:
-        a, b, c = E[k - 1] ** 2, E[k] ** 2, E[k + 1] ** 2
-        den = a - 2 * b + c
-        if den > 0:
-            shift = k + 0.5 * (a - c) / den
+    # the sub-tick part: the best mixture of the commands k and k +- 1 ticks back (a command that reaches the
+    # motors a tick late a fraction f of the time is a mean delay of k + f)
+    law_k = _law(cmd, q, dq, command_index(tick, k))[u]
+    r = tau[u] - law_k
+    shift, best = float(k), float(r @ r)
+    for side in (-1, 1):
+        if 0 <= k + side <= max_shift:
+            delta = _law(cmd, q, dq, command_index(tick, k + side))[u] - law_k
+            dd = float(delta @ delta)
+            if dd > 0:
+                f = min(max(float(r @ delta) / dd, 0.0), 1.0)
+                left = float((r - f * delta) @ (r - f * delta))
+                if left < best:
+                    shift, best = k + side * f, left
     return DelayFit(shift, float(E[k]), tuple(errs))
 
 
@@ -69,26 +89,24 @@ class TrackingFit:
 
 
 def fit_tracking(cmd: np.ndarray, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, use: np.ndarray,
-                 shift: int, ambiguity: float = 0.05) -> TrackingFit:
-    """Least squares of tau - tau_ff on kp (q* - q) and kd (dq* - dq), the command ``shift`` ticks earlier (q, dq
-    one sample before tau's, as in fit_delay). A command reaches the motors a tick earlier or later now and then
-    (two clocks, a wire between): samples whose law differs between shift and shift + 1 by more than
-    ``ambiguity`` x the torque's rms are left out (the ticks right after a step, the chirp's fastest ticks)."""
+                 shift: int, ambiguity: float = 0.05, tick: np.ndarray | None = None) -> TrackingFit:
+    """Least squares of tau - tau_ff on kp (q* - q) and kd (dq* - dq), the command ``shift`` robot ticks
+    earlier (q, dq one sample before tau's, as in fit_delay). A command reaches the motors a tick earlier or
+    later now and then (two clocks, a wire between): samples whose law differs between shift and shift + 1
+    by more than ``ambiguity`` x the torque's rms are left out (the ticks right after a step, the chirp's
+    fastest ticks)."""
     q, dq = previous(q), previous(dq)
     N = q.shape[0]
-    s = shift
-    k = slice(s + 1, N)  # samples m with a command at shift s (cmd[m - s]) and at shift s + 1 (cmd[m - s - 1])
-    c, c_late = cmd[1 : N - s], cmd[: N - s - 1]
-
-    def law(x: np.ndarray) -> np.ndarray:
-        return x[:, 3] * (x[:, 0] - q[k]) + x[:, 4] * (x[:, 1] - dq[k]) + x[:, 2]
-
-    scale = float(np.sqrt(np.mean(tau[k][use[k]] ** 2))) or 1.0
-    u = use[k] & (np.abs(law(c_late) - law(c)) <= ambiguity * scale)
+    tick = np.arange(N) if tick is None else np.asarray(tick)
+    idx, idx_late = command_index(tick, shift), command_index(tick, shift + 1)
+    scale = float(np.sqrt(np.mean(tau[use] ** 2))) or 1.0
+    ok = use & (idx_late >= 0)
+    u = ok & (np.abs(_law(cmd, q, dq, idx_late) - _law(cmd, q, dq, idx)) <= ambiguity * scale)
     if u.sum() < 10:
-        u = use[k]
-    A = np.stack([c[:, 3] * (c[:, 0] - q[k]), c[:, 4] * (c[:, 1] - dq[k])], axis=1)[u]
-    y = (tau[k] - c[:, 2])[u]
+        u = ok
+    c = cmd[np.maximum(idx, 0)]
+    A = np.stack([c[:, 3] * (c[:, 0] - q), c[:, 4] * (c[:, 1] - dq)], axis=1)[u]
+    y = (tau - c[:, 2])[u]
     x, *_ = np.linalg.lstsq(A, y, rcond=None)
     r = y - A @ x
     return TrackingFit(float(x[0]), float(x[1]), float(np.sqrt(np.mean(r * r))))

@@ -12,7 +12,7 @@ from pathlib import Path
 from gvhc.deploy.host_stall import TIMING_CODES
 from gvhc.deploy.wiring import RunOptions
 from gvhc.probe.analysis import GroupRun, merged, run_checks, run_fits
-from gvhc.probe.controllers import ExciteController, PulseController, save_recordings
+from gvhc.probe.controllers import ExciteController, HangingStand, PulseController, save_recordings
 from gvhc.probe.inverse import BASE_MODELS
 from gvhc.probe.excitation import excite_plan, fit_groups, pulse_plan, select_joints
 from gvhc.probe.replay import replay
@@ -51,12 +51,12 @@ def _aborted(out: Path, data: dict, s: SessionResult, what: str) -> int:
     return 1
 
 
-def _session(o: ProbeOptions, mode: Mode, controller, schedule: str, duration_s: float, rewire, what: str
-             ) -> SessionResult:
+def _session(o: ProbeOptions, mode: Mode, controller, schedule: str, duration_s: float, rewire, what: str,
+             also: dict | None = None) -> SessionResult:
     """A session, repeated (up to o.retries times) when its recording has a stall or a timing verdict ended it:
     both are this computer's, not the robot's (the robot was damped or timed out to zero torque meanwhile)."""
     for attempt in range(o.retries + 1):
-        s = run_session(o.run, mode, controller, schedule, duration_s, rewire=rewire, realtime=o.realtime)
+        s = run_session(o.run, mode, controller, schedule, duration_s, rewire=rewire, also=also, realtime=o.realtime)
         why = s.gap_problem() if not s.aborted else (s.aborted if any(c in s.aborted for c in TIMING_CODES) else None)
         if why is None or attempt == o.retries:
             if why is not None and not s.aborted:
@@ -120,7 +120,8 @@ def _fit_group(o: ProbeOptions, robot: RobotConfig, name: str, group: tuple[int,
     _say(f"fits, {name}: {len(group)} joints, steps and a chirp of up to {excite.amp[list(group)].max():.2f} rad "
          f"at {o.gain_fraction:g} x the stand kp ({excite.duration_s:.1f} s after a {STAND_S:g} s stand)")
     s = _session(o, Mode.RUN, lambda p: ExciteController(excite), f"stand@0,run@{STAND_S}",
-                 STAND_S + excite.duration_s + 0.3, rewire, f"{name} fit")
+                 STAND_S + excite.duration_s + 0.3, rewire, f"{name} fit",
+                 {Mode.STAND: lambda p: HangingStand(p.robot, o.run.tick_dt)})
     if s.aborted or s.start_t is None:
         return s
     sim = replay(robot, s.recording, o.run.tick_dt, base=o.base_model)  # type: ignore[arg-type]

@@ -47,8 +47,11 @@ class SessionResult:
 
 def run_session(opts: RunOptions, mode: Mode, controller: Callable[[Parts], Controller], schedule: str,
                 duration_s: float, *, rewire: tuple[np.ndarray, np.ndarray] | None = None,
+                also: dict[Mode, Callable[[Parts], Controller]] | None = None,
                 realtime: object | None = None) -> SessionResult:
-    """realtime: gvhc.runtime.realtime.RealtimeOptions to enter for the loop (and leave after), or None."""
+    """controller: the probe's for ``mode`` (its start is the session's start_t); also: controllers for other
+    modes (the fit session's hanging stand); realtime: gvhc.runtime.realtime.RealtimeOptions to enter for the
+    loop (and leave after), or None."""
     opts = dataclasses.replace(opts, schedule=schedule, duration_s=duration_s, log=None, live=None,
                                operator="schedule", status=False)
     recorder = Recorder(load_robot_config(opts.robot).n, int(duration_s / opts.tick_dt) + 100)
@@ -66,7 +69,7 @@ def run_session(opts: RunOptions, mode: Mode, controller: Callable[[Parts], Cont
 
         rt_report = prepare(realtime, "runtime")  # type: ignore[arg-type]
         opts = dataclasses.replace(opts, realtime=rt_report.to_dict())
-    run = build_run(opts, wrap_bridge=wrap, operators=(abort,), log=recorder, controllers={mode: make})
+    run = build_run(opts, wrap_bridge=wrap, operators=(abort,), log=recorder, controllers={**(also or {}), mode: make})
     try:
         if rt_report is not None:
             from gvhc.runtime.realtime import enter_tick

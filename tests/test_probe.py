@@ -20,14 +20,15 @@ from gvhc.runtime.records import JointCommand
 RNG = np.random.default_rng(0)
 
 
-def _motor(q_star: np.ndarray, kp: float, kd: float, delay: int, n: int = 3000, dt: float = 0.002):
+def _motor(q_star: np.ndarray, kp: float, kd: float, delay: int | np.ndarray, n: int = 3000, dt: float = 0.002):
     """A unit-inertia joint under the motor law with the command ``delay`` ticks late; the state a tick reports
     carries the torque applied over the step that led to it. Returns cmd (N, 5), q, dq, tau."""
     cmd = np.zeros((n, 5))
     cmd[:, 0], cmd[:, 3], cmd[:, 4] = q_star[:n], kp, kd
     q, dq, tau = np.zeros(n), np.zeros(n), np.zeros(n)
+    delays = np.broadcast_to(np.asarray(delay), (n,))
     for k in range(1, n):
-        c = cmd[max(k - 1 - delay, 0)]
+        c = cmd[max(k - 1 - int(delays[k]), 0)]
         t = c[3] * (c[0] - q[k - 1]) + c[4] * (c[1] - dq[k - 1]) + c[2]
         dq[k] = dq[k - 1] + dt * (t - 0.3 * dq[k - 1])
         q[k] = q[k - 1] + dt * dq[k]
@@ -46,6 +47,10 @@ def test_fit_delay_finds_the_shift_of_the_command_sequence():
         d = fit_delay(cmd, q, dq, tau, use)
         assert abs(d.shift_ticks - (delay + 1)) < 0.05, (delay, d)  # +1: the tick the command is sent in
         assert d.rms < 1e-9
+    # a command a tick late 30 % of the time (a wire's jitter): a mean delay 0.3 ticks longer
+    late = (RNG.random(3000) < 0.3).astype(int)
+    cmd, q, dq, tau = _motor(_chirp(), 40.0, 1.0, 3 + late)
+    assert abs(fit_delay(cmd, q, dq, tau, use).shift_ticks - 4.3) < 0.15
     with pytest.raises(ValueError, match="samples"):
         fit_delay(cmd[:10], q[:10], dq[:10], tau[:10], use[:10])
 

@@ -6,7 +6,7 @@ file's numbers within the bounds below, and writes a robot-config delta that gvh
 --bridge mujoco and gvhc check accept.
 
 Both processes run at normal priority (the tests share the machine), so the robot's watchdog is widened to
-20 ticks and the pre-flight asks 200 Hz; a session a stall of this host spoiled is repeated (--retries).
+40 ticks (80 ms, under the virtual G1's 0.1 s command timeout) and the pre-flight asks 200 Hz; a session a stall of this host spoiled is repeated (--retries).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ def test_probe_finds_the_perturbed_virtual_g1(tmp_path):
     try:
         probe = gvhc("probe", "--bridge", "dds", "--domain", str(dom), "--arm", "--joints", "left_leg",
                      "--out", str(out), "--config-out", str(delta), "--base-model", "resting", "--no-realtime",
-                     "--watchdog-ticks", "20", "--preflight-rate-hz", "200", "--retries", "4")
+                     "--watchdog-ticks", "40", "--preflight-rate-hz", "200", "--retries", "4")
         _, err = probe.communicate(timeout=240)
     finally:
         stop(server)
