@@ -55,7 +55,7 @@ def train_mjlab(run_dir: Path, out: Path, *, iterations: int, num_envs: int | No
     if gpus:
         if not _has_cuda(python):
             raise GvhcError(f"--gpus {gpus}: the mjlab venv's torch sees no GPU (this machine has none, or the venv "
-                            f"holds torch's CPU build); leave --gpus out to train on the CPU")
+                            f"holds torch's CPU build); leave --gpus out to train on the CPU (make train-gpu: GPUS=)")
         if "," in gpus or gpus == "all":
             raise GvhcError(f"--gpus {gpus}: one GPU per run for now (mjlab's multi-GPU path is torchrunx)")
         device, visible = "cuda:0", gpus
