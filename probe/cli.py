@@ -22,8 +22,9 @@ def add_probe_parser(sub) -> None:
                    "within 10 %% of the joint's range and 25 %% of its effort limit)")
     p.add_argument("--stop-on-wiring-fault", action="store_true", help="end after the checks when they find a "
                    "swapped or flipped joint (default: name them, undo them in the probe's commands, fit)")
-    p.add_argument("--retries", type=int, default=2, help="repeat a session a stall of this computer spoiled "
-                   "(a gap in the states longer than 80 ms, a stale-state verdict) up to this often (default 2)")
+    p.add_argument("--retries", type=int, default=0, help="repeat a session a stall of this computer spoiled "
+                   "(a gap in the states longer than 80 ms, a stale-state verdict) up to this often, each said "
+                   "(default 0: the probe stops and says why)")
     p.add_argument("--base-model", choices=["held", "resting"], default="held", help="how the gantry holds the "
                    "pelvis for the rigid-body model: held (still: a gantry carrying the robot; default) or resting "
                    "(put back at rest every step, free within it: gvhc sim-server's gantry)")

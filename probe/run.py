@@ -35,7 +35,7 @@ class ProbeOptions:
     gain_fraction: float = 0.5
     amplitude_rad: float = 0.15
     stop_on_wiring_fault: bool = False
-    retries: int = 2  # of a session a stall of this computer spoiled
+    retries: int = 0  # of a session a stall of this computer spoiled (only when asked)
     base_model: str = "held"  # probe.inverse.BaseModel: how the gantry holds the pelvis
     realtime: object | None = None  # RealtimeOptions, or None
 

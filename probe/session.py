@@ -70,14 +70,18 @@ def run_session(opts: RunOptions, mode: Mode, controller: Callable[[Parts], Cont
         rt_report = prepare(realtime, "runtime")  # type: ignore[arg-type]
         opts = dataclasses.replace(opts, realtime=rt_report.to_dict())
     run = build_run(opts, wrap_bridge=wrap, operators=(abort,), log=recorder, controllers={**(also or {}), mode: make})
+    adopter = None
     try:
         if rt_report is not None:
-            from gvhc.runtime.realtime import enter_tick
+            from gvhc.runtime.realtime import ThreadAdopter, enter_tick
 
             enter_tick(realtime, rt_report)  # type: ignore[arg-type]
+            adopter = ThreadAdopter(rt_report)  # a Zenoh link's threads start when the robot answers
         run.runtime.run(duration_s)
         run.runtime.stop_with_damping("probe: session over")
     finally:
+        if adopter is not None:
+            adopter.stop()
         if rt_report is not None:
             from gvhc.runtime.realtime import leave_realtime
 

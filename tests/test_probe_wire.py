@@ -5,8 +5,8 @@ fits anything, recovers the
 file's numbers within the bounds below, and writes a robot-config delta that gvhc sim-server, gvhc run
 --bridge mujoco and gvhc check accept.
 
-Both processes run at normal priority (the tests share the machine), so the robot's watchdog is widened to
-40 ticks (80 ms, under the virtual G1's 0.1 s command timeout) and the pre-flight asks 200 Hz; a session a stall of this host spoiled is repeated (--retries).
+Both processes run with their default options (real-time scheduling, the robot's 3-tick watchdog, the
+pre-flight's 500 Hz) and the probe never repeats a session (--retries 0): nothing here widens a timing bound.
 """
 
 from __future__ import annotations
@@ -32,12 +32,11 @@ def test_probe_finds_the_perturbed_virtual_g1(tmp_path):
     dom = domain_for("probe")
     status = tmp_path / "vg.json"
     server = start_server("dds", dom, 0, status, "--robot", str(PERTURBED), "--gantry", "hold", "--gantry-lift", "0.1",
-                          "--no-realtime", duration=150.0)
+                          duration=150.0)
     out, delta = tmp_path / "probe", tmp_path / "g1_probed.yaml"
     try:
         probe = gvhc("probe", "--bridge", "dds", "--domain", str(dom), "--arm", "--joints", "left_leg",
-                     "--out", str(out), "--config-out", str(delta), "--base-model", "resting", "--no-realtime",
-                     "--watchdog-ticks", "40", "--preflight-rate-hz", "200", "--retries", "4")
+                     "--out", str(out), "--config-out", str(delta), "--base-model", "resting", "--retries", "0")
         _, err = probe.communicate(timeout=240)
     finally:
         stop(server)
