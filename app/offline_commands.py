@@ -97,10 +97,19 @@ def cmd_estimate_motion(a: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_reference_build(a: argparse.Namespace) -> int:
-    from gvhc.offline.reference import build_run_reference
+LEAD_IN_HELP = ("seconds of a standing lead-in before the reference's first frame (default 0): for a motion that "
+                "starts mid-stride, which a tracking policy's STAND could not hold")
 
-    ref = build_run_reference(a.run_dir, progress=_say)
+
+def cmd_reference_build(a: argparse.Namespace) -> int:
+    import math
+
+    from gvhc.offline.reference import ReferenceConfig, build_run_reference
+
+    lead = getattr(a, "lead_in", 0.0) or 0.0
+    if not (math.isfinite(lead) and 0 <= lead <= 10):
+        raise GvhcError(f"--lead-in {lead}: expected seconds between 0 and 10")
+    ref = build_run_reference(a.run_dir, ReferenceConfig(lead_in_s=lead), progress=_say)
     print(f"reference: {a.run_dir / 'reference.npz'}  {len(ref.joint_pos)} frames at {ref.fps:g} Hz, "
           f"{len(ref.body_names)} bodies")
     return 0
@@ -258,11 +267,13 @@ def add_offline_parsers(sub) -> None:
     es.add_argument("--fps", type=float, default=None, help="video frame rate (default: the input video's)")
     es.add_argument("--fit-scale", action="store_true", help="also fit a per-frame depth scale (monocular depth)")
     es.add_argument("--no-reference", action="store_true", help="stop after motion.npz")
+    es.add_argument("--lead-in", type=float, default=0.0, metavar="S", help=LEAD_IN_HELP)
     es.set_defaults(func=cmd_estimate_motion)
 
     rf = sub.add_parser("reference", help="the reference motion").add_subparsers(dest="reference_cmd", required=True)
     rb = rf.add_parser("build", help="RUN_DIR/motion.npz -> reference.npz: 50 Hz, contacts, contact-aware repair")
     rb.add_argument("run_dir", type=Path)
+    rb.add_argument("--lead-in", type=float, default=0.0, metavar="S", help=LEAD_IN_HELP)
     rb.set_defaults(func=cmd_reference_build)
     rr = rf.add_parser("render", help="MuJoCo render of the reference in the scene beside the input video")
     rr.add_argument("run_dir", type=Path)

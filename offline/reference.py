@@ -3,7 +3,8 @@
 From RUN_DIR/motion.npz (per video frame) and RUN_DIR/scene_motion.stl (the scene mesh in the motion's
 world, written by estimate-motion):
   1. resample to 50 Hz (trackers step one frame per 0.02 s whatever the file says): root position by cubic
-     spline, root orientation by slerp, joints by cubic spline;
+     spline, root orientation by slerp, joints by cubic spline; optionally a standing lead-in before the
+     first frame (``lead_in_s``, :mod:`offline.lead_in`), for a motion that starts mid-stride;
   2. foot contacts from foot height above the scene mesh and foot speed (:mod:`offline.contacts`);
   3. contact-aware repair (:mod:`offline.repair`): joints in limits, no self-collision, feet on the mesh;
   4. forward kinematics of every body; velocities by finite differences.
@@ -32,6 +33,7 @@ from scipy.spatial.transform import Rotation
 from gvhc.runtime.errors import GvhcError
 from gvhc.robot.config import RobotConfig, load_robot_config
 from gvhc.offline.contacts import ContactConfig, detect_contacts, foot_clearance, foot_speed, sole_points
+from gvhc.offline.lead_in import add_lead_in, heading_only, stance_root_z
 from gvhc.offline.pose.estimate import Motion
 from gvhc.offline.pose.interp import continuous_quat, slerp, spline
 from gvhc.offline.repair import RepairConfig, repair
@@ -52,6 +54,7 @@ class ReferenceConfig:
     repair: RepairConfig = field(default_factory=RepairConfig)
     do_repair: bool = True
     terrain_cell_m: float = 0.01
+    lead_in_s: float = 0.0  # > 0: that long a standing lead-in before the first frame (offline/lead_in.py)
 
 
 @dataclass(frozen=True)
@@ -167,6 +170,10 @@ def build_reference(motion: Motion, scene_mesh: Path, cfg: ReferenceConfig = Ref
     pm = PinModel(rc)
     terrain = load_height_map(scene_mesh, cfg.terrain_cell_m)
     t, pos, quat, joints = resample(motion.t, motion.root_pos_w, motion.root_quat_wxyz, motion.joint_pos, cfg.fps)
+    if cfg.lead_in_s > 0:
+        z = stance_root_z(pm, rc.q_default, pos[0, :2], heading_only(quat[0]), terrain)
+        pos, quat, joints = add_lead_in(pos, quat, joints, rc.q_default, z, cfg.lead_in_s, cfg.fps)
+        t = t[0] + (np.arange(len(pos)) - (len(pos) - len(t))) / cfg.fps
     q = np.stack([pm.q_pin(joints[i], pos[i], quat[i]) for i in range(len(t))])
     soles = sole_points(pm, q)
     contacts = detect_contacts(foot_clearance(soles, terrain), foot_speed(soles, cfg.fps, cfg.contacts.smooth_s),
@@ -188,6 +195,7 @@ def build_reference(motion: Motion, scene_mesh: Path, cfg: ReferenceConfig = Ref
         body_ang_vel_w=angular_velocity(body_quat, cfg.fps), contacts=contacts,
         foot_clearance_m=foot_clearance(sole_points(pm, q), terrain))
     info = {"params": asdict(cfg), "frames": int(len(t)), "duration_s": float(t[-1] - t[0]),
+            "lead_in_frames": int(round(cfg.lead_in_s * cfg.fps)),
             "contact_fraction": [float(c) for c in contacts.mean(axis=0)],
             "repair": asdict(report) if report is not None else None}
     return ref, info

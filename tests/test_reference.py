@@ -295,3 +295,51 @@ def test_bad_inputs_are_one_line_errors(tmp_path):
     assert p.returncode == 2 and "motion.npz" in p.stderr and "Traceback" not in p.stderr
     p = _gvhc("eval", "motion", str(tmp_path), "--gt", str(tmp_path), "--json", str(tmp_path / "e.json"))
     assert p.returncode == 2 and "robot.npz" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_a_standing_lead_in_starts_the_reference_on_both_feet(small_run, g1_cfg, pin_model, tmp_path):
+    """--lead-in S: S seconds from the robot's default stance (both feet down, statically stable: what a tracking
+    policy's STAND can hold) to the motion's first frame, which follows as before."""
+    import shutil
+
+    from gvhc.safety.support import support_margin
+
+    _, run, _ = small_run
+    for name in ("motion.npz", "scene_motion.stl"):
+        shutil.copy(run / name, tmp_path / name)
+    p = _gvhc("reference", "build", str(tmp_path), "--lead-in", "1")
+    assert p.returncode == 0, p.stderr
+    plain, led = Reference.load(run / "reference.npz"), Reference.load(tmp_path / "reference.npz")
+    assert len(led.joint_pos) == len(plain.joint_pos) + 50
+    assert json.loads((tmp_path / "reference.json").read_text())["lead_in_frames"] == 50
+    assert led.contacts[0].all(), "both feet on the ground at the first frame"
+    q0 = pin_model.q_pin(led.joint_pos[0], led.body_pos_w[0, 0], led.body_quat_w[0, 0])
+    feet = pin_model.foot_points(q0)
+    ground = min(float(f[:, 2].min()) for f in feet.values())
+    assert support_margin(pin_model.com(q0), feet, 0.02, ground) > 0.03  # the CoM well inside both feet
+    np.testing.assert_allclose(led.joint_pos[0, 12:], np.asarray(g1_cfg.q_default)[12:], atol=1e-9)  # the stance
+    steps = np.abs(np.diff(led.joint_pos[:51], axis=0)).max()
+    assert steps < 0.1, f"the blend is smooth (largest step {steps:.3f} rad per frame)"
+    # the motion itself follows: the frames after the lead-in are the plain reference's, up to the repair
+    assert np.degrees(np.abs(led.joint_pos[50:] - plain.joint_pos).mean()) < 2.0
+
+
+def test_add_lead_in_blends_from_the_stance_to_the_first_frame():
+    from gvhc.offline.lead_in import add_lead_in, heading_only
+
+    yaw = 0.7
+    q_first = Rotation.from_euler("zyx", [yaw, 0.1, -0.05]).as_quat(scalar_first=True)
+    root_pos = np.array([[1.0, 2.0, 0.70], [1.01, 2.0, 0.70]])
+    root_quat = np.stack([q_first, q_first])
+    joints = np.array([[0.5] * 3, [0.6] * 3])
+    stand = np.zeros(3)
+    pos, quat, j = add_lead_in(root_pos, root_quat, joints, stand, 0.78, 0.5, 50.0)
+    assert len(pos) == len(quat) == len(j) == 27
+    np.testing.assert_allclose(pos[0], [1.0, 2.0, 0.78])
+    np.testing.assert_allclose(j[0], stand)
+    np.testing.assert_allclose(quat[0], heading_only(q_first), atol=1e-12)
+    assert abs(quat[0][1]) < 1e-12 and abs(quat[0][2]) < 1e-12  # upright, the first frame's heading
+    np.testing.assert_array_equal(pos[25:], root_pos)  # the frames themselves are unchanged
+    np.testing.assert_array_equal(j[25:], joints)
+    assert np.all(np.diff(j[:26, 0]) >= 0)  # monotone towards the first frame
+    assert add_lead_in(root_pos, root_quat, joints, stand, 0.78, 0.0, 50.0)[0] is root_pos
