@@ -159,10 +159,22 @@ def prepare(opts: RealtimeOptions, role: str = "runtime") -> RealtimeReport:
             rep.memory_locked = True
         else:
             rep.problems.append(why)
+    if rep.memory_locked:
+        _first_blas_call()
     if rep.problems and opts.require:
         raise RealtimeError(f"real-time scheduling required (--require-realtime) but {'; '.join(rep.problems)}: "
                             f"{GRANT_HINT}")
     return rep
+
+
+def _first_blas_call() -> None:
+    """numpy's first matrix product maps OpenBLAS's work buffer (32 MB here); under mlockall every page of it
+    is faulted in at once, 13 ms (measured: the balance rule's first foot-point product, on the tick STAND
+    arrived, skipped 6 ticks in every wall-clock run). Made here, before the loop."""
+    import numpy as np
+
+    a = np.ones((4, 3))
+    a @ np.ones((3, 3))
 
 
 def enter_tick(opts: RealtimeOptions, rep: RealtimeReport) -> RealtimeReport:

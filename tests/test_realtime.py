@@ -221,3 +221,18 @@ def test_threads_started_after_the_build_join_real_time_a_zenoh_link_s_included(
     # Python threads (the helpers, the subscriber's callback thread) below the tick (30), nothing above 31
     assert sorted(v[1] for v in got["threads"].values()).count(29) == len(got["helpers"]) >= 3
     assert max(v[1] for v in got["threads"].values()) == 31
+
+
+def test_a_wall_clock_run_faults_in_no_memory_page_in_its_loop(tmp_path):
+    """Under mlockall every page a tick maps is faulted in at once: the first matrix product (OpenBLAS's 32 MB
+    work buffer, at the balance rule's first evaluation when STAND arrives) cost 8,192 page faults and 13 ms
+    inside the loop. The run below crosses that tick and the policy's engage; nothing may fault in."""
+    summary = tmp_path / "s.json"
+    p = subprocess.run([sys.executable, "-m", "gvhc.app.cli", "run", "--policy", str(POLICY), "--command", "vx=0.5",
+                        "--duration", "4", "--schedule", "stand@0,run@2.5", "--no-status", "--summary-json",
+                        str(summary)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    s = json.loads(summary.read_text())
+    if not s["realtime"]["memory_locked"]:
+        pytest.skip(f"memory not locked here: {s['realtime']['problems']}")
+    assert s["final_mode"] == "RUN" and s["page_faults_in_loop"] == 0, s
