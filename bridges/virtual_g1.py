@@ -553,7 +553,6 @@ class VirtualG1:
         """Serve in real time until duration_s (None: until SIGINT/SIGTERM or stop())."""
         signal.signal(signal.SIGTERM, self.stop)
         period = 1.0 / rate_hz
-        clock = WallClock()
         st = self.stats
         k = 0  # simulated ticks; sim time is k * period
         skipped = 0  # wall-clock periods lost to stalls of this process
@@ -564,6 +563,8 @@ class VirtualG1:
         gc.collect()
         gc.freeze()
         gc.disable()
+        # time zero after the collection: its 10-20 ms would otherwise be the first tick's, counted as a stall
+        clock = WallClock()
         try:
             while not self._stop and (duration_s is None or k * period < duration_s):
                 late = clock.wait_until((k + skipped) * period)
