@@ -99,4 +99,6 @@ def _the_three_commands_accept(delta, tmp_path) -> None:
                  "--scenarios", "1", "--duration", "4", "--workers", "1", "--factors", "action_latency_ms",
                  "--points", "1", "--bisect", "0")
     out, err = check.communicate(timeout=120)
-    assert check.returncode == 0 and "PASS" in out + err, err
+    # accepted: the check ran on the probed robot and wrote its report (exit 1: the policy did not pass on it,
+    # which the probed delay can cause; a refused config exits 2)
+    assert check.returncode in (0, 1) and (tmp_path / "check" / "check.json").exists(), err
