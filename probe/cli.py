@@ -22,9 +22,6 @@ def add_probe_parser(sub) -> None:
                    "within 10 %% of the joint's range and 25 %% of its effort limit)")
     p.add_argument("--stop-on-wiring-fault", action="store_true", help="end after the checks when they find a "
                    "swapped or flipped joint (default: name them, undo them in the probe's commands, fit)")
-    p.add_argument("--retries", type=int, default=0, help="repeat a session a stall of this computer spoiled "
-                   "(a gap in the states longer than 80 ms, a stale-state verdict) up to this often, each said "
-                   "(default 0: the probe stops and says why)")
     p.add_argument("--base-model", choices=["held", "resting"], default="held", help="how the gantry holds the "
                    "pelvis for the rigid-body model: held (still: a gantry carrying the robot; default) or resting "
                    "(put back at rest every step, free within it: gvhc sim-server's gantry)")
@@ -47,11 +44,7 @@ def cmd_probe(a: argparse.Namespace) -> int:
 
     wire = WireOptions(domain=a.domain, interface=a.interface, zenoh_mode=a.zenoh_mode, listen=tuple(a.listen or ()),
                        connect=tuple(a.connect or ()), arm=a.arm, preflight_rate_hz=a.preflight_rate_hz)
-    if a.retries < 0:
-        from gvhc.runtime.errors import ConfigError
-
-        raise ConfigError(f"--retries {a.retries}: expected 0 or more")
     run = RunOptions(robot=a.robot, bridge=a.bridge, wire=wire, lockstep=False, watchdog_ticks=a.watchdog_ticks)
     rt = None if a.no_realtime else RealtimeOptions(enabled=True, require=False)
     return run_probe(ProbeOptions(run, a.out, a.joints, a.config_out, a.gain_fraction, a.amplitude,
-                                  a.stop_on_wiring_fault, a.retries, a.base_model, rt))
+                                  a.stop_on_wiring_fault, a.base_model, rt))

@@ -9,7 +9,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from gvhc.deploy.host_stall import TIMING_CODES
 from gvhc.deploy.wiring import RunOptions
 from gvhc.probe.analysis import GroupRun, merged, run_checks, run_fits
 from gvhc.probe.controllers import ExciteController, HangingStand, PulseController, save_recordings
@@ -35,7 +34,6 @@ class ProbeOptions:
     gain_fraction: float = 0.5
     amplitude_rad: float = 0.15
     stop_on_wiring_fault: bool = False
-    retries: int = 0  # of a session a stall of this computer spoiled (only when asked)
     base_model: str = "held"  # probe.inverse.BaseModel: how the gantry holds the pelvis
     realtime: object | None = None  # RealtimeOptions, or None
 
@@ -53,17 +51,15 @@ def _aborted(out: Path, data: dict, s: SessionResult, what: str) -> int:
 
 def _session(o: ProbeOptions, mode: Mode, controller, schedule: str, duration_s: float, rewire, what: str,
              also: dict | None = None) -> SessionResult:
-    """A session, repeated (up to o.retries times) when its recording has a stall or a timing verdict ended it:
-    both are this computer's, not the robot's (the robot was damped or timed out to zero torque meanwhile)."""
-    for attempt in range(o.retries + 1):
-        s = run_session(o.run, mode, controller, schedule, duration_s, rewire=rewire, also=also, realtime=o.realtime)
-        why = s.gap_problem() if not s.aborted else (s.aborted if any(c in s.aborted for c in TIMING_CODES) else None)
-        if why is None or attempt == o.retries:
-            if why is not None and not s.aborted:
-                return SessionResult(s.recording, why, s.exit_reason, s.start_t)
-            return s
-        _say(f"{what} session again ({attempt + 1} of {o.retries}): {why}")
-    raise AssertionError("unreachable")
+    """One session; a recording with a stall or a timing verdict that ended it is reported as the reason the
+    probe stops (both are this computer's, not the robot's: it was damped or timed out to zero torque), never
+    repeated."""
+    s = run_session(o.run, mode, controller, schedule, duration_s, rewire=rewire, also=also, realtime=o.realtime)
+    if not s.aborted:
+        why = s.gap_problem()
+        if why is not None:
+            return SessionResult(s.recording, why, s.exit_reason, s.start_t)
+    return s
 
 
 def _validated(o: ProbeOptions) -> tuple[RobotConfig, tuple[int, ...], Path]:

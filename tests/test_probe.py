@@ -220,7 +220,6 @@ def test_probe_bad_input_is_one_line_naming_it(tmp_path, capsys):
     assert "unknown joint name 'knee'" in err("--bridge", "dds", "--arm", "--out", out, "--joints", "knee")
     assert "--out" in err("--bridge", "dds", "--arm", "--out", str(tmp_path / "no" / "p"))
     assert "--gain-fraction 2.0" in err("--bridge", "dds", "--arm", "--out", out, "--gain-fraction", "2")
-    assert "--retries -1" in err("--bridge", "dds", "--arm", "--out", out, "--retries", "-1")
     line = err("--bridge", "dds", "--arm", "--out", out, "--config-out", str(tmp_path / "no" / "x.yaml"))
     assert "--config-out" in line and "\n" not in line
 

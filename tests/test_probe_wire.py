@@ -6,7 +6,7 @@ file's numbers within the bounds below, and writes a robot-config delta that gvh
 --bridge mujoco and gvhc check accept.
 
 Both processes run with their default options (real-time scheduling, the robot's 3-tick watchdog, the
-pre-flight's 500 Hz) and the probe never repeats a session (--retries 0): nothing here widens a timing bound.
+pre-flight's 500 Hz); a session is never repeated: nothing here widens a timing bound.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ def test_probe_finds_the_perturbed_virtual_g1(tmp_path):
     out, delta = tmp_path / "probe", tmp_path / "g1_probed.yaml"
     try:
         probe = gvhc("probe", "--bridge", "dds", "--domain", str(dom), "--arm", "--joints", "left_leg",
-                     "--out", str(out), "--config-out", str(delta), "--base-model", "resting", "--retries", "0")
+                     "--out", str(out), "--config-out", str(delta), "--base-model", "resting")
         _, err = probe.communicate(timeout=240)
     finally:
         stop(server)
