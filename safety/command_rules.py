@@ -12,7 +12,7 @@ from gvhc.runtime.records import JointCommand, RobotState
 from gvhc.robot.config import RobotConfig
 from gvhc.runtime.small_arrays import all_finite, all_true, any_true, max_of, min_of
 from gvhc.safety.state_rules import MaskNames, joint_names
-from gvhc.safety.verdict import Level, Verdict
+from gvhc.safety.verdict import CLEAR, Decision, Level, Verdict, decide
 
 
 def torque_bounds(state: RobotState, cmd: JointCommand, effort: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -298,7 +298,7 @@ class RepeatedCommand:
         self._cmd_packed: np.ndarray | None = None
         self._cmd_bits = self._raw_bits
         self._sent = np.empty((5, n))  # what that judgement sent
-        self._verdicts: tuple[Verdict, ...] = ()
+        self._decision: Decision = CLEAR  # the last judgement's, handed out again by every repeat
         self._valid = False
         self._version = -1
         self._same = np.empty((5, n), dtype=bool)
@@ -329,12 +329,12 @@ class RepeatedCommand:
             if not max_of(self._step) <= self._max_step:
                 return
         np.copyto(self._sent, cmd.packed)
-        self._verdicts = tuple(verdicts)
+        self._decision = decide(tuple(verdicts))
         self._version = self._rate.version
         self._valid = True
 
-    def repeat(self, state: RobotState, cmd: JointCommand) -> tuple[Verdict, ...] | None:
-        """The last judgement's verdicts, with ``cmd`` made what it sent, when this is a repeat whose torque
+    def repeat(self, state: RobotState, cmd: JointCommand) -> Decision | None:
+        """The last judgement's Decision, with ``cmd`` made what it sent, when this is a repeat whose torque
         at ``state`` passes; None: the rules must judge it."""
         if not self._valid or self._version != self._rate.version or cmd.packed is None or state.qdq is None:
             return None
@@ -353,6 +353,6 @@ class RepeatedCommand:
         np.abs(tau, out=tau)
         if not all_true(np.less_equal(tau, self._effort, out=self._ok)):
             return None
-        if self._verdicts:
+        if self._decision.verdicts:
             np.copyto(cmd.packed, self._sent)
-        return self._verdicts
+        return self._decision

@@ -58,7 +58,6 @@ class SafetyLayer:
         self._rules: list[CommandRule] = [self._rate, VelocityClamp(cfg), self._torque, JointLimitClamp(cfg)]
         self._quick_cmd = QuickCommandCheck(cfg, self._rate)
         self._repeat = RepeatedCommand(cfg, self._rate)
-        self._repeated_decision: Decision | None = None
         self.model_rules = list(model_rules or [])
         for rule in self.model_rules:
             bind = getattr(rule, "bind_rate_reference", None)
@@ -136,8 +135,8 @@ class SafetyLayer:
         repeated = self._repeat.repeat(state, cmd)
         if repeated is not None:  # last tick's command again, judged then; its torque passes now
             if not self.model_rules:
-                return self._repeat_decision(repeated)
-            verdicts = list(repeated)
+                return repeated
+            verdicts = list(repeated.verdicts)
         else:
             self._repeat.start(cmd)
             judged = self._command_rules(state, cmd)
@@ -156,7 +155,7 @@ class SafetyLayer:
                     return decide(tuple(verdicts))
         if len(verdicts) == n_rules:  # the model rules left cmd as the command rules made it
             if repeated is not None:
-                return self._repeat_decision(repeated)
+                return repeated
             self._rate.sent(cmd)
             self._repeat.remember(cmd, verdicts)
             return decide(tuple(verdicts)) if verdicts else CLEAR
@@ -164,13 +163,6 @@ class SafetyLayer:
         # judge the next tick in full
         self._rate.sent(cmd)
         return decide(tuple(verdicts))
-
-    def _repeat_decision(self, verdicts: tuple[Verdict, ...]) -> Decision:
-        if not verdicts:
-            return CLEAR
-        if self._repeated_decision is None or self._repeated_decision.verdicts is not verdicts:
-            self._repeated_decision = decide(verdicts)
-        return self._repeated_decision
 
     def _command_rules(self, state: RobotState, cmd: JointCommand) -> list[Verdict] | Decision:
         """The four command rules on ``cmd`` in place (the quick check first): their verdicts, or the
